@@ -1,0 +1,114 @@
+"""Depth maps, ray distances, disparities and point maps (OpenCV camera: x right, y down, z forward).
+
+Depth is planar ``z``; ``K [..., 4] = (fx, fy, cx, cy)`` in pixels, pixel centres at integer coordinates.
+"""
+
+from __future__ import annotations
+
+import torch
+
+__all__ = [
+    "depth_to_disparity",
+    "depth_to_points",
+    "disparity_to_depth",
+    "normalize_disparity",
+    "pixel_grid",
+    "points_to_depth",
+    "ray_norm",
+    "ray_distance_to_depth",
+]
+
+
+def pixel_grid(height: int, width: int, device=None, dtype=torch.float32) -> tuple[torch.Tensor, torch.Tensor]:
+    """Pixel-centre coordinates ``(u [H, W], v [H, W])``: ``u`` = column index, ``v`` = row index."""
+    v, u = torch.meshgrid(
+        torch.arange(height, device=device, dtype=dtype), torch.arange(width, device=device, dtype=dtype), indexing="ij"
+    )
+    return u, v
+
+
+def _k_parts(K: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    """Split ``K [..., 4]`` into four ``[..., 1, 1]`` tensors broadcastable against ``[..., H, W]``."""
+    return tuple(k[..., None, None] for k in K.unbind(-1))
+
+
+def depth_to_points(depth: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
+    """Planar depth ``[..., H, W]`` and ``K [..., 4]`` -> camera-frame points ``[..., H, W, 3]``."""
+    H, W = depth.shape[-2:]
+    u, v = pixel_grid(H, W, depth.device, depth.dtype)
+    fx, fy, cx, cy = _k_parts(K.to(depth.dtype))
+    x = (u - cx) / fx * depth  # [..., H, W]
+    y = (v - cy) / fy * depth  # [..., H, W]
+    return torch.stack([x, y, depth], dim=-1)  # [..., H, W, 3]
+
+
+def points_to_depth(points: torch.Tensor) -> torch.Tensor:
+    """Points ``[..., H, W, 3]`` -> planar depth ``[..., H, W]``."""
+    return points[..., 2]
+
+
+def ray_norm(K: torch.Tensor, height: int, width: int) -> torch.Tensor:
+    """``||K^-1 [u, v, 1]||`` per pixel, ``[..., H, W]``: ray distance = ``z * ray_norm``."""
+    u, v = pixel_grid(height, width, K.device, K.dtype)
+    fx, fy, cx, cy = _k_parts(K)
+    return torch.sqrt(1.0 + ((u - cx) / fx) ** 2 + ((v - cy) / fy) ** 2)  # [..., H, W]
+
+
+def ray_distance_to_depth(distance: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
+    """Euclidean distance to the camera centre ``[..., H, W]`` -> planar depth ``z [..., H, W]``."""
+    H, W = distance.shape[-2:]
+    return distance / ray_norm(K.to(distance.dtype), H, W)
+
+
+def disparity_to_depth(disparity: torch.Tensor, focal: torch.Tensor | float, baseline: float) -> torch.Tensor:
+    """Stereo disparity (pixels) -> depth ``z = focal * baseline / disparity``; ``disp <= 0`` or NaN -> 0."""
+    valid = torch.isfinite(disparity) & (disparity > 0)
+    safe = torch.where(valid, disparity, torch.ones_like(disparity))
+    return torch.where(valid, focal * baseline / safe, torch.zeros_like(disparity))
+
+
+def depth_to_disparity(depth: torch.Tensor, mask: torch.Tensor | None = None, eps: float = 1e-6) -> torch.Tensor:
+    """Inverse depth ``1 / z`` (``focal * baseline = 1``); 0 where invalid or ``z <= 0``."""
+    valid = (depth > 0) & torch.isfinite(depth)
+    if mask is not None:
+        valid = valid & mask
+    return torch.where(valid, 1.0 / depth.clamp_min(eps), torch.zeros_like(depth))
+
+
+def normalize_disparity(
+    disparity: torch.Tensor,
+    mask: torch.Tensor,
+    robust: bool = False,
+    frame_dims: int = 1,
+    low: float = 0.01,
+    high: float = 0.99,
+) -> torch.Tensor:
+    """Normalise disparity of a video to ``[-1, 1]`` with one ``(min, max)`` for the whole video.
+
+    ``disparity``, ``mask``: ``[..., T, H, W]``; the statistics are taken over the last ``frame_dims + 2``
+    dims (default: all frames of one video). ``robust`` uses the released prior normalisation: the min over
+    frames of each frame's ``low`` quantile and the max over frames of each frame's ``high`` quantile,
+    clamped to the range. Invalid pixels map to -1 (the far end). Returns ``[..., T, H, W]``.
+    """
+    reduce = tuple(range(-(frame_dims + 2), 0))
+    big = torch.finfo(disparity.dtype).max
+    if robust:
+        flat = disparity.flatten(-2)  # [..., T, H*W]
+        m = mask.flatten(-2)
+        nan = torch.full_like(flat, float("nan"))
+        masked = torch.where(m, flat, nan)
+        q_lo = torch.nanquantile(masked.float(), low, dim=-1)  # [..., T]
+        q_hi = torch.nanquantile(masked.float(), high, dim=-1)
+        fr = tuple(range(-frame_dims, 0))
+        lo = torch.nan_to_num(q_lo, nan=big).amin(dim=fr).to(disparity.dtype)
+        hi = torch.nan_to_num(q_hi, nan=-big).amax(dim=fr).to(disparity.dtype)
+    else:
+        lo = torch.where(mask, disparity, torch.full_like(disparity, big)).amin(dim=reduce)
+        hi = torch.where(mask, disparity, torch.full_like(disparity, -big)).amax(dim=reduce)
+    empty = hi < lo  # a video with no valid pixel
+    lo = torch.where(empty, torch.zeros_like(lo), lo)
+    hi = torch.where(empty, torch.ones_like(hi), hi)
+    shape = lo.shape + (1,) * len(reduce)
+    lo, hi = lo.reshape(shape), hi.reshape(shape)
+    norm = ((disparity - lo) / (hi - lo).clamp_min(1e-12)).clamp(0.0, 1.0)
+    return torch.where(mask, norm * 2.0 - 1.0, -torch.ones_like(norm))
