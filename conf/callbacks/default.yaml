@@ -1,0 +1,16 @@
+checkpoint:
+  _target_: lightning.pytorch.callbacks.ModelCheckpoint
+  dirpath: ${paths.run_dir}/checkpoints
+  filename: "step{step:07d}"
+  auto_insert_metric_name: false
+  save_last: true
+  save_top_k: 2
+  monitor: val/rel_p
+  mode: min
+  every_n_train_steps: ${trainer.val_check_interval}  # checkpoint after each validation
+lr_monitor:
+  _target_: lightning.pytorch.callbacks.LearningRateMonitor
+  logging_interval: step
+progress:
+  _target_: lightning.pytorch.callbacks.TQDMProgressBar
+  refresh_rate: 1

@@ -1,0 +1,36 @@
+# Root config. Usage: python train.py +experiment=NAME [preset=quickstart] [key=value ...]
+# Groups: one per swappable concern. Experiments (conf/experiment) are diffs that pick a model and fill
+# `stage`; presets (conf/preset) swap the size of everything (tiny CPU quickstart vs full).
+defaults:
+  - paths: default
+  - svd: full
+  - pmap_vae: released
+  - data: mix
+  - model: null
+  - trainer: default
+  - logger: tensorboard
+  - callbacks: default
+  - hydra: default
+  - preset: full
+  - _self_
+
+seed: 42
+# Predecessor stage: a run directory, an export directory, `auto` (the newest run of `stage.previous`
+# made with the same preset, under paths.output_root) or null (train from scratch / pretrained only).
+init_from: auto
+# Continue an interrupted run: its run directory (checkpoints/last.ckpt is used).
+resume: null
+
+# Filled by the experiment: what the stage is and how long it trains, for the full and the quickstart preset.
+stage:
+  name: ???
+  previous: null
+  max_steps: ???
+  batch_size: ???
+  frames: [1, 1]          # clip length range [T_min, T_max]; [1, 1] = image mode
+  val_every: 1000         # optimiser steps between validations (and checkpoints)
+  quickstart:
+    max_steps: 40
+    batch_size: 2
+    frames: [1, 1]
+    val_every: 20

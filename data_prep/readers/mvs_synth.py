@@ -1,0 +1,98 @@
+"""MVS-Synth (Huang et al. 2018, DeepMVS): 120 GTA V sequences of 100 frames, video.
+
+Layout (``--root`` holds ``GTAV_<resolution>/``, or is such a folder itself)::
+
+    <root>/GTAV_720/<0000..0119>/images/FFFF.png     8-bit RGB
+                                depths/FFFF.exr      float32, one channel "Y", planar z, +inf = sky
+                                poses/FFFF.json      {"f_x", "f_y", "c_x", "c_y", "extrinsic"} (pixels)
+                    num_images.json
+
+``resolution`` picks ``GTAV_1080``, ``GTAV_720`` (default, MotionCrafter's choice) or ``GTAV_540``.
+Intrinsics are read per frame from the JSON. Invalid: non-finite (sky) and <= 0 depth.
+
+Uncertain (chosen, a parameter): the depth is in GTA units. ``scale=0.1`` (default) follows MapAnything,
+which divides by 10 to get metres (checked against cars and people), and the reader is ``metric``; CUT3R
+keeps the raw units as non-metric instead: pass ``scale=1.0, metric=False`` for that. ``max_depth`` (in
+output units, default none) optionally drops far values (CUT3R drops depth above 1000 raw units).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ._files_b import as_bool, layout_error, numbered_files, read_json
+from .base import CorruptFrame, RawFrame, Reader, SequenceRef, safe_name
+from .io import read_exr, read_rgb
+
+
+class MVSSynthReader(Reader):
+    name = "mvs_synth"
+    metric = True
+    video = True
+    layout = "<root>/GTAV_<res>/<NNNN>/{images/FFFF.png, depths/FFFF.exr, poses/FFFF.json}"
+
+    def __init__(
+        self,
+        root,
+        split: str = "train",
+        resolution: str = "720",
+        scale: float = 0.1,
+        metric: bool = True,
+        max_depth: float | None = None,
+    ) -> None:
+        super().__init__(root, split, resolution=str(resolution), scale=float(scale), metric=as_bool(metric),
+                         max_depth=None if max_depth in (None, "", "none") else float(max_depth))
+        self.scale = float(scale)
+        self.metric = as_bool(metric)
+        self.max_depth = self.options["max_depth"]
+        sub = self.root / f"GTAV_{resolution}"
+        own = self.root.name.startswith("GTAV_") or (self.root / "num_images.json").exists()
+        self.base = self.root if (own and not sub.is_dir()) else sub
+
+    def _sequence_dirs(self) -> list[Path]:
+        if not self.base.is_dir():
+            return []
+        return sorted(p for p in self.base.iterdir() if p.is_dir() and (p / "images").is_dir())
+
+    def check_layout(self) -> None:
+        self.require(self.base)
+        dirs = self._sequence_dirs()
+        if not dirs:
+            raise layout_error(self, self.base / "<NNNN>" / "images", "no sequence folder")
+        for d in dirs:
+            self.require(d / "depths", d / "poses")
+
+    def sequences(self) -> list[SequenceRef]:
+        self.check_layout()
+        seqs = []
+        for d in self._sequence_dirs():
+            frames = numbered_files(d / "images", r"(\d+)\.png")
+            if frames:
+                digits = len(next(iter(frames.values()))) - len(".png")
+                seqs.append(SequenceRef(safe_name(d.name), list(frames), True, {"dir": str(d), "digits": digits}))
+        return seqs
+
+    def load_frame(self, seq: SequenceRef, frame_id) -> RawFrame:
+        d = Path(seq.extra["dir"])
+        num = f"{int(frame_id):0{seq.extra['digits']}d}"
+        rgb = read_rgb(d / "images" / f"{num}.png")
+        depth_path = d / "depths" / f"{num}.exr"
+        raw = read_exr(depth_path)  # the only channel [H, W], or all channels
+        if raw.ndim == 3:
+            raw = read_exr(depth_path, "Y")  # [H, W]
+        meta_path = d / "poses" / f"{num}.json"
+        meta = read_json(meta_path)
+        try:
+            K = np.array([meta["f_x"], meta["f_y"], meta["c_x"], meta["c_y"]], dtype=np.float64)
+        except (KeyError, TypeError, ValueError) as e:
+            raise CorruptFrame(f"{meta_path}: expected keys f_x, f_y, c_x, c_y ({e})") from e
+        mask = np.isfinite(raw) & (raw > 0)
+        depth = np.where(mask, raw, 0.0).astype(np.float32) * np.float32(self.scale)  # [H, W]
+        if self.max_depth is not None:
+            mask &= depth <= self.max_depth
+        return RawFrame(rgb, depth, mask, K, frame_id)
+
+
+READER = MVSSynthReader

@@ -1,0 +1,78 @@
+"""Resize + crop of frames with exact intrinsics (numpy/OpenCV, used by the shard builder and the loader).
+
+Geometry is a :class:`gcrafter.geometry.CoverCrop`: resize ``in_h x in_w`` to ``resized_h x resized_w``, then
+crop ``[y0:y0+out_h, x0:x0+out_w]``. Output pixel centre ``j`` maps to input coordinate
+``(j + x0 + 0.5) / scale_x - 0.5`` (OpenCV's pixel-centre convention), which is what
+``CoverCrop.apply_to_intrinsics`` assumes. RGB is resampled with ``INTER_AREA`` when shrinking and
+``INTER_LINEAR`` otherwise; depth codes and masks take the nearest input pixel, so valid and invalid
+values are never blended.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import torch
+
+from gcrafter.geometry import CoverCrop, cover_crop_params
+
+__all__ = ["crop_intrinsics_np", "is_identity", "nearest_indices", "resample_nearest", "resample_rgb", "zoom_crop"]
+
+
+def is_identity(crop: CoverCrop) -> bool:
+    """True when the crop leaves the image unchanged."""
+    return (crop.in_h, crop.in_w) == (crop.resized_h, crop.resized_w) == (crop.out_h, crop.out_w)
+
+
+def zoom_crop(in_h: int, in_w: int, out_h: int, out_w: int, zoom: float = 1.0) -> CoverCrop:
+    """Cover-resize ``in`` to ``out`` (aspect kept, centre crop), magnified by ``zoom >= 1`` before the crop.
+
+    ``zoom = 1`` is :func:`gcrafter.geometry.cover_crop_params`; ``zoom > 1`` is the paper's random-resize
+    augmentation (resize up, then centre crop back to ``out``).
+    """
+    if zoom < 1.0:
+        raise ValueError(f"zoom must be >= 1 (a smaller zoom would not cover the output), got {zoom}")
+    base = cover_crop_params(in_h, in_w, out_h, out_w)
+    if zoom == 1.0:
+        return base
+    rh = max(out_h, round(base.resized_h * zoom))
+    rw = max(out_w, round(base.resized_w * zoom))
+    return CoverCrop(in_h, in_w, rh, rw, (rh - out_h) // 2, (rw - out_w) // 2, out_h, out_w)
+
+
+def nearest_indices(crop: CoverCrop) -> tuple[np.ndarray, np.ndarray]:
+    """Input ``rows [out_h]`` and ``cols [out_w]`` nearest to each output pixel centre (exact integer maths)."""
+    i = np.arange(crop.out_h, dtype=np.int64) + crop.y0
+    j = np.arange(crop.out_w, dtype=np.int64) + crop.x0
+    rows = ((2 * i + 1) * crop.in_h) // (2 * crop.resized_h)
+    cols = ((2 * j + 1) * crop.in_w) // (2 * crop.resized_w)
+    return np.clip(rows, 0, crop.in_h - 1), np.clip(cols, 0, crop.in_w - 1)
+
+
+def resample_nearest(arr: np.ndarray, crop: CoverCrop) -> np.ndarray:
+    """Nearest resampling of ``arr [H, W, ...]`` (depth, codes, masks) -> ``[out_h, out_w, ...]``."""
+    if arr.shape[:2] != (crop.in_h, crop.in_w):
+        raise ValueError(f"resample_nearest: array is {arr.shape[:2]}, crop expects {(crop.in_h, crop.in_w)}")
+    if is_identity(crop):
+        return arr
+    rows, cols = nearest_indices(crop)
+    return arr[rows[:, None], cols[None, :]]
+
+
+def resample_rgb(rgb: np.ndarray, crop: CoverCrop) -> np.ndarray:
+    """uint8 ``[H, W, 3]`` -> ``[out_h, out_w, 3]``: area filter when shrinking, bilinear otherwise."""
+    if rgb.shape[:2] != (crop.in_h, crop.in_w):
+        raise ValueError(f"resample_rgb: image is {rgb.shape[:2]}, crop expects {(crop.in_h, crop.in_w)}")
+    if is_identity(crop):
+        return rgb
+    if (crop.resized_h, crop.resized_w) != (crop.in_h, crop.in_w):
+        shrink = crop.resized_h < crop.in_h and crop.resized_w < crop.in_w
+        interp = cv2.INTER_AREA if shrink else cv2.INTER_LINEAR
+        rgb = cv2.resize(rgb, (crop.resized_w, crop.resized_h), interpolation=interp)
+    out = rgb[crop.y0 : crop.y0 + crop.out_h, crop.x0 : crop.x0 + crop.out_w]
+    return np.ascontiguousarray(out)
+
+
+def crop_intrinsics_np(K: np.ndarray, crop: CoverCrop) -> np.ndarray:
+    """``K [..., 4]`` of the input -> ``K`` of the output (float64), via ``CoverCrop.apply_to_intrinsics``."""
+    return crop.apply_to_intrinsics(torch.as_tensor(np.asarray(K, dtype=np.float64))).numpy()

@@ -1,0 +1,45 @@
+"""The frozen Stable Video Diffusion VAE (diffusers ``AutoencoderKLTemporalDecoder``): local folder or tiny random."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+from diffusers import AutoencoderKLTemporalDecoder
+
+__all__ = ["TINY_SVD_VAE_CONFIG", "load_svd_vae"]
+
+log = logging.getLogger(__name__)
+
+# The diffusers SVD pipeline tests' dummy VAE (downsampling factor 2, 4 latent channels).
+TINY_SVD_VAE_CONFIG = {
+    "block_out_channels": [32, 64],
+    "in_channels": 3,
+    "out_channels": 3,
+    "down_block_types": ["DownEncoderBlock2D", "DownEncoderBlock2D"],
+    "latent_channels": 4,
+    "layers_per_block": 1,
+}
+
+
+def load_svd_vae(svd_dir: str | Path | None = None, tiny_config: dict | None = None) -> AutoencoderKLTemporalDecoder:
+    """Load ``<svd_dir>/vae`` (the ``fp16`` variant when present, upcast to fp32) or build a tiny random one.
+
+    Exactly one source: ``svd_dir`` (a local Stable Video Diffusion folder with ``vae/``) or ``tiny_config``
+    (``AutoencoderKLTemporalDecoder`` kwargs, randomly initialised from the current torch seed). Nothing is
+    downloaded. The scaling factor is always read from ``vae.config.scaling_factor``.
+    """
+    if (svd_dir is None) == (tiny_config is None):
+        raise ValueError("load_svd_vae: give exactly one of svd_dir (a local SVD folder) or tiny_config")
+    if tiny_config is not None:
+        return AutoencoderKLTemporalDecoder(**dict(tiny_config))
+    vae_dir = Path(svd_dir) / "vae"
+    if not (vae_dir / "config.json").is_file():
+        raise FileNotFoundError(
+            f"svd.dir={svd_dir}: expected a Stable Video Diffusion folder with vae/config.json "
+            "(e.g. a local copy of stabilityai/stable-video-diffusion-img2vid-xt)"
+        )
+    has_fp16 = any(vae_dir.glob("diffusion_pytorch_model.fp16.*"))
+    variant = "fp16" if has_fp16 else None  # the released pipeline loads the fp16 variant and upcasts
+    log.info("Loading SVD VAE from %s (variant=%s)", vae_dir, variant)
+    return AutoencoderKLTemporalDecoder.from_pretrained(vae_dir, variant=variant, local_files_only=True).float()

@@ -1,0 +1,120 @@
+"""Metrics on hand-computed cases, the released protocol, and DDP state sync."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+import torch
+import torch.distributed as dist
+import torch.multiprocessing as mp
+
+from gcrafter.metrics import AffineDepthMetrics, PointMapMetrics, affine_depth_errors, point_map_errors
+
+
+def _gt(T=4, H=6, W=8, seed=0):
+    gen = torch.Generator().manual_seed(seed)
+    pts = torch.randn(T, H, W, 3, generator=gen, dtype=torch.float64)
+    pts[..., 2] = 1.0 + 3.0 * torch.rand(T, H, W, generator=gen, dtype=torch.float64)
+    return pts
+
+
+def test_scaled_prediction_is_perfect():
+    gt = _gt()
+    mask = torch.ones(gt.shape[:-1], dtype=torch.bool)
+    for use_weight in (False, True):
+        m = PointMapMetrics(use_weight=use_weight)
+        m.update(gt * 3.7, gt, mask)
+        out = m.compute()
+        assert out["rel_p"].item() == pytest.approx(0.0, abs=1e-6)
+        assert out["delta_p"].item() == 1.0 and out["delta_d"].item() == 1.0
+        assert out["rel_d"].item() == pytest.approx(0.0, abs=1e-6)
+
+
+def test_hand_computed_case():
+    # one frame, two pixels; GT z = 1 and 2 at x = y = 0; prediction z = 1 and 1
+    gt = torch.tensor([[[[0.0, 0.0, 1.0], [0.0, 0.0, 2.0]]]], dtype=torch.float64)  # [1,1,2,3]
+    pred = torch.tensor([[[[0.0, 0.0, 1.0], [0.0, 0.0, 1.0]]]], dtype=torch.float64)
+    mask = torch.ones(1, 1, 2, dtype=torch.bool)
+    e = point_map_errors(pred, gt, mask)
+    assert e["scale_p"].item() == pytest.approx(1.5)  # (1*1 + 1*2) / (1 + 1)
+    # aligned z = 1.5, 1.5: rel = 0.5/1 and 0.5/2
+    assert e["rel_p"].item() == pytest.approx((0.5 + 0.25) / 2)
+    assert e["delta_p"].item() == 0.0  # 0.5 and 0.25 are not < 0.25
+    assert e["rel_d"].item() == pytest.approx((0.5 + 0.25) / 2)
+    # depth ratios 1.5 and 1.333: both >= 1.25
+    assert e["delta_d"].item() == 0.0
+
+
+def test_weighted_scale_matches_released_formula():
+    gt = _gt(seed=3)
+    pred = gt * (1.0 + 0.1 * torch.randn_like(gt))
+    mask = torch.rand(gt.shape[:-1]) > 0.3
+    w = 1.0 / (gt[..., 2] + 1e-6)
+    A = (pred[mask] * w[mask][:, None]).reshape(-1, 1)
+    b = (gt[mask] * w[mask][:, None]).reshape(-1, 1)
+    expected = torch.linalg.lstsq(A, b).solution.item()
+    assert point_map_errors(pred, gt, mask, use_weight=True)["scale_p"].item() == pytest.approx(expected)
+
+
+def test_empty_frames_are_skipped_and_counted():
+    gt = _gt()
+    mask = torch.ones(gt.shape[:-1], dtype=torch.bool)
+    mask[1] = False
+    m = PointMapMetrics()
+    m.update(gt * 2, gt, mask)
+    m.update(gt, gt, torch.zeros_like(mask))  # a video with no valid pixel at all
+    out = m.compute()
+    assert out["skipped_frames"].item() == 1 + 4
+    assert out["videos"].item() == 1 and torch.isfinite(out["rel_p"])
+
+
+def test_mean_over_frames_then_videos():
+    gt = _gt(T=2)
+    mask = torch.ones(gt.shape[:-1], dtype=torch.bool)
+    per_video = []
+    m = PointMapMetrics()
+    for s in (1.0, 1.3):
+        pred = gt.clone()
+        pred[0] *= s  # frame 0 off by s, frame 1 exact: the LS scale moves both
+        m.update(pred, gt, mask)
+        per_video.append(point_map_errors(pred, gt, mask)["rel_p"].mean())
+    assert m.compute()["rel_p"].item() == pytest.approx(torch.stack(per_video).mean().item(), rel=1e-6)
+
+
+def test_affine_depth_and_disparity():
+    gt = _gt()[..., 2]
+    mask = torch.ones_like(gt, dtype=torch.bool)
+    e = affine_depth_errors(gt * 0.5 + 2.0, gt, mask, max_depth=80)
+    assert e["rel_d"].max().item() == pytest.approx(0.0, abs=1e-9) and e["delta_d"].min() == 1
+    e = affine_depth_errors(3.0 / gt + 0.1, gt, mask, max_depth=80, space="disparity")
+    assert e["rel_d"].max().item() == pytest.approx(0.0, abs=1e-6)
+    # caps: GT beyond max_depth is excluded; too few pixels -> 0 as released
+    e = affine_depth_errors(gt, gt, mask, max_depth=0.5)
+    assert e["degenerate"] and e["rel_d"].sum() == 0
+    m = AffineDepthMetrics(max_depth=80)
+    m.update(gt * 2, gt, mask)
+    assert m.compute()["delta_d"].item() == 1.0
+
+
+def _ddp_worker(rank: int, world: int, port: str, out: dict) -> None:
+    os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=port)
+    dist.init_process_group("gloo", rank=rank, world_size=world)
+    gt = _gt(seed=rank)
+    mask = torch.ones(gt.shape[:-1], dtype=torch.bool)
+    m = PointMapMetrics()
+    m.update(gt * (1.0 + 0.2 * torch.rand_like(gt)), gt, mask)
+    res = m.compute()
+    out[rank] = (res["rel_p"].item(), res["videos"].item())
+    dist.destroy_process_group()
+
+
+def test_metrics_sync_under_ddp():
+    import random
+
+    port = str(29500 + random.randint(0, 2000))
+    with mp.Manager() as manager:
+        out = manager.dict()
+        mp.spawn(_ddp_worker, args=(2, port, out), nprocs=2, join=True)
+        results = dict(out)
+    assert results[0] == results[1] and results[0][1] == 2
