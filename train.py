@@ -18,7 +18,7 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 
 from gcrafter.config_checks import validate_config
 from gcrafter.hydra_glue import instantiate_group
-from gcrafter.runs import EXPORT_DIR, resolve_init_from, resume_checkpoint, write_run_info
+from gcrafter.runs import EXPORT_DIR, read_run_info, resolve_init_from, resume_checkpoint, write_run_info
 
 log = logging.getLogger("train")
 
@@ -37,8 +37,13 @@ def train(cfg: DictConfig) -> dict:
     """Train one stage; returns the final logged metrics (floats)."""
     validate_config(cfg)
     run_dir = prepare_run_dir(cfg)
+    previous = read_run_info(run_dir)
+    if previous.get("status") == "finished":  # a re-launched sweep skips the runs it already finished
+        log.info("%s already finished (run.json); skipping", run_dir)
+        return previous.get("metrics", {})
     init_from = resolve_init_from(cfg.init_from, Path(cfg.paths.output_root), cfg.stage.previous, cfg.preset_name)
-    ckpt_path = resume_checkpoint(cfg.resume)
+    # resume=RUN_DIR, or an interrupted run re-launched into its own directory (sweeps, requeued jobs)
+    ckpt_path = resume_checkpoint(cfg.resume or (str(run_dir) if (run_dir / "checkpoints/last.ckpt").is_file() else None))
     L.seed_everything(cfg.seed, workers=True)
     OmegaConf.save(cfg, run_dir / "config.yaml", resolve=True)
     write_run_info(run_dir, stage=cfg.stage.name, preset=cfg.preset_name, status="running",

@@ -190,6 +190,7 @@ def write_synthia(root: Path, h: int = 12, w: int = 20) -> Truth:
     """``<root>/SYNTHIA-SEQS-*``: 2 sequences (Omni_B + Omni_F, and Omni_L), 3-channel uint16 depth in cm,
     sky raw 65535, a pixel at the 64000 threshold (invalid) and one just below (valid, 639.99 m)."""
     truth = Truth(root, True)
+    root.mkdir(parents=True, exist_ok=True)
     (root / "SYNTHIA-SEQS-01-SUMMER.rar").write_bytes(b"Rar!")
     for seq, omnis, f in (("SYNTHIA-SEQS-01-SUMMER", ("Omni_F", "Omni_B"), 18.5), ("SYNTHIA-SEQS-02-NIGHT", ("Omni_L",), 17.0)):
         d = root / seq

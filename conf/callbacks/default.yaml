@@ -14,3 +14,11 @@ lr_monitor:
 progress:
   _target_: lightning.pytorch.callbacks.TQDMProgressBar
   refresh_rate: 1
+preemption:
+  _target_: gcrafter.tasks.fault_tolerance.PreemptionCheckpoint
+  dirpath: ${paths.run_dir}/checkpoints
+rng_state:
+  _target_: gcrafter.tasks.fault_tolerance.RNGStateCheckpoint
+monitor:
+  _target_: gcrafter.tasks.monitoring.TrainingMonitor
+  log_every_n_steps: ${trainer.log_every_n_steps}

@@ -144,7 +144,8 @@ class BenchmarkBuilder(ABC):
 
     @classmethod
     def add_arguments(cls, parser: argparse.ArgumentParser) -> None:
-        """Add this benchmark's own flags (prefixed with its name) to ``parser``."""
+        """Add this benchmark's own flags (prefixed with its name) to ``parser``; none by default."""
+        return None
 
     @classmethod
     def options_from_args(cls, args: argparse.Namespace) -> dict:

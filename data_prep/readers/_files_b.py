@@ -11,6 +11,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import torch
+
 from gcrafter.geometry.points import disparity_to_depth, ray_distance_to_depth
 
 from .base import CorruptFrame, LayoutError

@@ -11,7 +11,7 @@ then against ``--root`` (MapAnything layout). ``split`` is ``train``, ``valid`` 
 
 Conversions:
 - depth: ``.geometric.png`` holds float16 bits in a uint16 PNG, metres, planar z. Invalid where
-  ``<= min_depth`` (1e-5, MotionCrafter) or non-finite.
+  ``< min_depth`` (1e-5, MotionCrafter's DEPTH_EPS) or non-finite.
 - near-pixel mask (MotionCrafter): where the stereo partner's annotation exists for the same frame,
   pixels whose stereo disparity ``fx * |T_left.x - T_right.x| / z`` is ``>= max_stereo_disparity``
   (512 px) are invalid; ``None`` disables it.
@@ -69,7 +69,10 @@ class DynamicReplicaReader(Reader):
         min_depth: float = 1e-5,
         max_stereo_disparity: float | None = 512.0,
     ) -> None:
-        super().__init__(root, _SPLIT_ALIASES.get(split, split))
+        super().__init__(
+            root, _SPLIT_ALIASES.get(split, split), cameras=list(cameras), min_depth=min_depth,
+            max_stereo_disparity=max_stereo_disparity,
+        )
         self.cameras = tuple(cameras)
         self.min_depth = float(min_depth)
         self.max_stereo_disparity = None if max_stereo_disparity is None else float(max_stereo_disparity)
@@ -145,7 +148,7 @@ class DynamicReplicaReader(Reader):
             K = ndc_to_pixels(viewpoint, w, h)
         except (KeyError, TypeError, ValueError) as e:
             raise CorruptFrame(f"{seq.name} frame {frame_id}: bad viewpoint intrinsics ({e})") from e
-        mask = np.isfinite(depth) & (depth > self.min_depth)
+        mask = np.isfinite(depth) & (depth >= self.min_depth)
         other = seq.extra["partner"].get(frame_id)
         if self.max_stereo_disparity is not None and other is not None:
             try:

@@ -45,7 +45,9 @@ class GTASfMReader(Reader):
         max_depth: float = 256.0,
         principal_point_offset: float = 0.0,
     ) -> None:
-        super().__init__(root, split)
+        super().__init__(
+            root, split, min_depth=min_depth, max_depth=max_depth, principal_point_offset=principal_point_offset
+        )
         self.min_depth = float(min_depth)
         self.max_depth = float(max_depth)
         self.principal_point_offset = float(principal_point_offset)

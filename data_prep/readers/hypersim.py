@@ -44,6 +44,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 import torch
+
 from gcrafter.geometry import ray_distance_to_depth
 
 from .base import CorruptFrame, LayoutError, RawFrame, Reader, SequenceRef, safe_name
@@ -100,7 +101,11 @@ class HypersimReader(Reader):
         ray_pixel_offset: float = 0.5,
         fallback_fov_deg: float = 60.0,
     ) -> None:
-        super().__init__(root, _SPLIT_ALIASES.get(split, split))
+        super().__init__(
+            root, _SPLIT_ALIASES.get(split, split), camera_csv=None if camera_csv is None else str(camera_csv),
+            tilt_shift=tilt_shift, rgb_source=rgb_source, use_split_csv=use_split_csv,
+            ray_pixel_offset=ray_pixel_offset, fallback_fov_deg=fallback_fov_deg,
+        )
         if tilt_shift not in TILT_SHIFT_MODES:
             raise ValueError(f"hypersim: tilt_shift={tilt_shift!r}; expected one of {TILT_SHIFT_MODES}")
         if rgb_source not in RGB_SOURCES:
@@ -132,8 +137,10 @@ class HypersimReader(Reader):
             log.warning("hypersim: %s missing; every scene uses the standard 60-degree camera", self.camera_csv)
             return {}
         with open(self.camera_csv, newline="") as f:
-            rows = {r["scene_name"]: r for r in csv.DictReader(f)}
-        return rows
+            reader = csv.DictReader(f)
+            if "scene_name" not in (reader.fieldnames or ()):
+                raise LayoutError(f"{self.camera_csv}: expected a scene_name column, got {reader.fieldnames}")
+            return {r["scene_name"]: r for r in reader}
 
     def _split_frames(self) -> dict[tuple[str, str], set[int]] | None:
         path = self.root / "metadata_images_split_scene_v1.csv"
@@ -224,14 +231,15 @@ class HypersimReader(Reader):
         if dist.ndim != 2:
             raise CorruptFrame(f"{geo / f'frame.{i:04d}.depth_meters.hdf5'}: expected [H, W], got {dist.shape}")
         h, w = dist.shape
-        mask = np.isfinite(dist) & (dist > 0)
+        entity_valid = np.ones((h, w), dtype=bool)
         ent_path = geo / f"frame.{i:04d}.render_entity_id.hdf5"
         if ent_path.exists():
             ent = read_hdf5_dataset(ent_path)
             if ent.shape != dist.shape:
                 raise CorruptFrame(f"{ent_path}: shape {ent.shape} does not match depth {dist.shape}")
-            mask &= ent != -1
-        rgb = self._rgb(scene, cam, i, mask)
+            entity_valid = ent != -1
+        mask = np.isfinite(dist) & (dist > 0) & entity_valid
+        rgb = self._rgb(scene, cam, i, entity_valid)  # CUT3R's tone-map statistics use the entity mask only
         if rgb.shape[:2] != (h, w):
             raise CorruptFrame(f"{scene.name}/{cam} frame {i}: colour {rgb.shape[:2]} does not match depth {(h, w)}")
         K = self.intrinsics(seq.extra["row"], w, h)

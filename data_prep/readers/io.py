@@ -145,8 +145,12 @@ def write_png_float16(path: str | Path, array: np.ndarray) -> None:
 
 def decode_rgb(buffer: bytes | np.ndarray, what: str) -> np.ndarray:
     """Decode encoded image bytes (PNG/JPEG...) to uint8 RGB ``[H, W, 3]``; ``what`` names the source in errors."""
-    buf = np.frombuffer(bytes(buffer), dtype=np.uint8) if not isinstance(buffer, np.ndarray) else buffer.ravel()
-    img = cv2.imdecode(buf.astype(np.uint8, copy=False), cv2.IMREAD_COLOR) if buf.size else None
+    if isinstance(buffer, np.ndarray) and buffer.dtype == np.uint8:
+        buf = buffer.ravel()
+    else:  # bytes, or an HDF5 opaque / bytes scalar read as np.void / np.bytes_
+        raw = buffer.tobytes() if isinstance(buffer, (np.ndarray, np.generic)) else bytes(buffer)
+        buf = np.frombuffer(raw, dtype=np.uint8)
+    img = cv2.imdecode(buf, cv2.IMREAD_COLOR) if buf.size else None
     if img is None:
         raise CorruptFrame(f"{what}: cannot decode image bytes")
     return np.ascontiguousarray(img[..., ::-1])  # BGR -> RGB

@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+
 from gcrafter.geometry import disparity_to_depth
 
 from .base import CorruptFrame, RawFrame, Reader, SequenceRef, safe_name
@@ -48,7 +49,9 @@ class IRSReader(Reader):
         native_width: int = 960,
         max_depth: float = 200.0,
     ) -> None:
-        super().__init__(root, split)
+        super().__init__(
+            root, split, focal=focal, baseline=baseline, native_width=native_width, max_depth=max_depth
+        )
         self.focal = float(focal)
         self.baseline = float(baseline)
         self.native_width = int(native_width)

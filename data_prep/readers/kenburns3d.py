@@ -49,7 +49,7 @@ class KenBurns3DReader(Reader):
         max_raw_depth: float = 20000.0,
         views: tuple[str, ...] = VIEWS,
     ) -> None:
-        super().__init__(root, split)
+        super().__init__(root, split, depth_scale=depth_scale, max_raw_depth=max_raw_depth, views=list(views))
         bad = [v for v in views if v not in VIEWS]
         if bad:
             raise ValueError(f"3dkenburns: views {bad} not in {VIEWS}")

@@ -55,7 +55,10 @@ class MatrixCityReader(Reader):
         prefer_dense: bool = True,
         intrinsics_source: str = "auto",
     ) -> None:
-        super().__init__(root, split)
+        super().__init__(
+            root, split, depth_scale=depth_scale, invalid_value=invalid_value, min_depth=min_depth,
+            prefer_dense=prefer_dense, intrinsics_source=intrinsics_source,
+        )
         if intrinsics_source not in INTRINSICS_SOURCES:
             raise ValueError(f"matrixcity: intrinsics_source={intrinsics_source!r}; expected one of {INTRINSICS_SOURCES}")
         self.depth_scale = float(depth_scale)

@@ -32,8 +32,9 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from gcrafter.geometry import disparity_to_depth, ray_distance_to_depth
 from PIL import Image
+
+from gcrafter.geometry import disparity_to_depth, ray_distance_to_depth
 
 from .base import CorruptFrame, RawFrame, Reader, SequenceRef, safe_name
 from .io import read_png_float16, read_rgb
@@ -80,7 +81,11 @@ class MidAirReader(Reader):
         frame_step: int = 1,
         camera: str = "color_left",
     ) -> None:
-        super().__init__(root, split)
+        super().__init__(
+            root, split, depth_source=depth_source, max_distance=max_distance, sky_class=sky_class,
+            fov_deg=fov_deg, baseline=baseline, ray_pixel_offset=ray_pixel_offset, frame_step=frame_step,
+            camera=camera,
+        )
         if depth_source not in DEPTH_SOURCES:
             raise ValueError(f"midair: depth_source={depth_source!r}; expected one of {DEPTH_SOURCES}")
         if frame_step < 1:

@@ -7,8 +7,9 @@ Layout (``--root`` holds ``GTAV_<resolution>/``, or is such a folder itself)::
                                 poses/FFFF.json      {"f_x", "f_y", "c_x", "c_y", "extrinsic"} (pixels)
                     num_images.json
 
-``resolution`` picks ``GTAV_1080``, ``GTAV_720`` (default, MotionCrafter's choice) or ``GTAV_540``.
-Intrinsics are read per frame from the JSON. Invalid: non-finite (sky) and <= 0 depth.
+``resolution`` picks ``GTAV_1080``, ``GTAV_720`` or ``GTAV_540``; the default ``auto`` takes ``GTAV_720``
+(MotionCrafter's choice) if present, else ``GTAV_1080``, else ``GTAV_540``. Intrinsics are read per frame from
+the JSON. Invalid: non-finite (sky) and <= 0 depth. A multi-channel depth EXR is read from "Y" (else "R").
 
 Uncertain (chosen, a parameter): the depth is in GTA units. ``scale=0.1`` (default) follows MapAnything,
 which divides by 10 to get metres (checked against cars and people), and the reader is ``metric``; CUT3R
@@ -37,7 +38,7 @@ class MVSSynthReader(Reader):
         self,
         root,
         split: str = "train",
-        resolution: str = "720",
+        resolution: str = "auto",
         scale: float = 0.1,
         metric: bool = True,
         max_depth: float | None = None,
@@ -47,6 +48,11 @@ class MVSSynthReader(Reader):
         self.scale = float(scale)
         self.metric = as_bool(metric)
         self.max_depth = self.options["max_depth"]
+        resolution = str(resolution)
+        if resolution == "auto":
+            found = [r for r in ("720", "1080", "540") if (self.root / f"GTAV_{r}").is_dir()]
+            resolution = found[0] if found else "720"
+        self.options["resolution"] = resolution  # the folder actually read, recorded in the manifest
         sub = self.root / f"GTAV_{resolution}"
         own = self.root.name.startswith("GTAV_") or (self.root / "num_images.json").exists()
         self.base = self.root if (own and not sub.is_dir()) else sub
@@ -81,7 +87,7 @@ class MVSSynthReader(Reader):
         depth_path = d / "depths" / f"{num}.exr"
         raw = read_exr(depth_path)  # the only channel [H, W], or all channels
         if raw.ndim == 3:
-            raw = read_exr(depth_path, "Y")  # [H, W]
+            raw = read_exr(depth_path, ("Y", "R"))  # [H, W]
         meta_path = d / "poses" / f"{num}.json"
         meta = read_json(meta_path)
         try:

@@ -83,7 +83,7 @@ class Structured3DReader(Reader):
                     folder = room / "perspective" / cfg
                     if folder.is_dir():
                         out.append((f"{scene.name}/{room.name}/{cfg}", folder))
-        return out
+        return sorted(out)
 
     def check_layout(self) -> None:
         self.require(self.base)

@@ -82,7 +82,7 @@ class UrbanSynReader(Reader):
             depth_path = depth_path.with_name(depth_path.name + ".1")
         raw = read_exr(depth_path)
         if raw.ndim == 3:
-            raw = read_exr(depth_path, "Y")  # [H, W]
+            raw = read_exr(depth_path, ("Y", "R"))  # [H, W]
         ss_path = self.root / "ss" / f"ss_{num}.png"
         ss = read_label_png(ss_path)
         ss = ss[..., 0] if ss.ndim == 3 else ss  # [H, W] first stored channel, as CUT3R

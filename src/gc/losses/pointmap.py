@@ -64,12 +64,8 @@ def multiscale_depth_loss(
     for a in alphas:
         if H % a or W % a:
             raise ValueError(f"multiscale_depth_loss: image {H}x{W} is not divisible by alpha={a}")
-        ph, pw = H // a, W // a
-
-        def patches(t: torch.Tensor) -> torch.Tensor:
-            return t.reshape(*lead, a, ph, a, pw)  # [..., a, ph, a, pw]
-
-        p, g, mk = patches(pred), patches(gt), patches(m)
+        shape = (*lead, a, H // a, a, W // a)  # [..., rows of patches, ph, cols of patches, pw]
+        p, g, mk = pred.reshape(shape), gt.reshape(shape), m.reshape(shape)
         count = mk.sum(dim=(-3, -1), keepdim=True).clamp_min(1.0)
         p_mean = (p * mk).sum(dim=(-3, -1), keepdim=True) / count
         g_mean = (g * mk).sum(dim=(-3, -1), keepdim=True) / count

@@ -30,6 +30,7 @@ __all__ = [
     "SVD_RHO",
     "SVD_SIGMA_MAX",
     "SVD_SIGMA_MIN",
+    "SVD_XT_SCHEDULER_CONFIG",
     "c_in",
     "c_noise",
     "c_out",
@@ -43,6 +44,22 @@ SVD_SIGMA_MIN = 0.002
 SVD_SIGMA_MAX = 700.0
 SVD_RHO = 7.0
 DETERM_SIGMA = SVD_SIGMA_MAX
+# stabilityai/stable-video-diffusion-img2vid-xt scheduler/scheduler_config.json (diffusers EulerDiscreteScheduler).
+SVD_XT_SCHEDULER_CONFIG = {
+    "beta_end": 0.012,
+    "beta_schedule": "scaled_linear",
+    "beta_start": 0.00085,
+    "interpolation_type": "linear",
+    "num_train_timesteps": 1000,
+    "prediction_type": "v_prediction",
+    "sigma_max": SVD_SIGMA_MAX,
+    "sigma_min": SVD_SIGMA_MIN,
+    "steps_offset": 1,
+    "timestep_spacing": "leading",
+    "timestep_type": "continuous",
+    "trained_betas": None,
+    "use_karras_sigmas": True,
+}
 # The released deterministic timestep, the literal 1.6378 of determ_ppl.py (= c_noise(700) = 1.63777 rounded).
 DETERM_TIMESTEP = 1.6378
 

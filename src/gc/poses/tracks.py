@@ -106,6 +106,8 @@ class LKConfig:
     max_level: int = 3  # pyramid levels
     fb_threshold: float = 1.0  # max forward-backward error (pixels)
     reseed_ratio: float = 0.75  # re-seed when fewer than this fraction of max_corners are alive
+    anchor: bool = True  # refine each step against the frame the track was seeded in (no random-walk drift)
+    anchor_threshold: float = 1.0  # max disagreement (pixels) between the chained and the anchored estimate
     border: int = 3  # features closer than this to the border are dropped
 
 
@@ -140,6 +142,28 @@ def _seed(gray: np.ndarray, allowed: np.ndarray, existing: np.ndarray, count: in
     if pts is None:
         return np.zeros((0, 2), np.float32)
     return pts.reshape(-1, 2).astype(np.float32)
+
+
+def _anchor_refine(grays, s, t, xy, vis, ids, nxt, ok, lk, threshold):
+    """Re-track from each track's seed frame with the chained estimate as the initial flow.
+
+    Tracks whose anchored position moves more than ``threshold`` pixels away from the chained one (an
+    appearance change the template cannot follow) are dropped.
+    """
+    first = vis[ids].argmax(1)  # seed slot of each alive track
+    out = nxt.copy()
+    for k0 in np.unique(first):
+        sel = np.nonzero((first == k0) & ok)[0]
+        if len(sel) == 0 or s + k0 == t - 1:
+            continue  # tracks seeded in the previous frame were just tracked from it
+        p0 = xy[ids[sel], k0].reshape(-1, 1, 2)
+        guess = nxt[sel].reshape(-1, 1, 2).copy()
+        ref, st, _ = cv2.calcOpticalFlowPyrLK(grays[s + k0], grays[t], p0, guess, flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
+        ref = ref.reshape(-1, 2)
+        good = (st.ravel() == 1) & (np.linalg.norm(ref - nxt[sel], axis=1) < threshold)
+        out[sel] = ref
+        ok[sel] &= good
+    return out, ok
 
 
 def track_lk(
@@ -192,7 +216,9 @@ def track_lk(
                 nxt, back = nxt.reshape(-1, 2), back.reshape(-1, 2)
                 fb = np.linalg.norm(back - pts, axis=1)
                 ok = (st.ravel() == 1) & (st2.ravel() == 1) & (fb < cfg.fb_threshold) & _inside(nxt, H, W, 1.0)
-                ok &= ~_lookup(None if dynamic is None else dynamic[t], nxt)
+                if cfg.anchor:
+                    nxt, ok = _anchor_refine(grays, s, t, xy, vis, ids, nxt, ok, lk, cfg.anchor_threshold)
+                ok &= _inside(nxt, H, W, 1.0) & ~_lookup(None if dynamic is None else dynamic[t], nxt)
                 pts, ids = nxt[ok], ids[ok]
                 xy[ids, k], vis[ids, k] = pts, True
             if k < L - 1 and len(pts) < cfg.reseed_ratio * cfg.max_corners:

@@ -1,0 +1,16 @@
+# @package _global_
+# python train.py +experiment=vae_stage1 [preset=quickstart]
+defaults:
+  - override /model: vae_stage1
+stage:
+  name: vae_stage1
+  previous: null
+  max_steps: 40000
+  batch_size: 64
+  frames: [1, 1]
+  val_every: 1000
+  quickstart:
+    max_steps: 150
+    batch_size: 4
+    frames: [1, 1]
+    val_every: 50

@@ -1,0 +1,16 @@
+# @package _global_
+# python train.py +experiment=vae_stage2 [preset=quickstart] [init_from=RUN_DIR|EXPORT_DIR]
+defaults:
+  - override /model: vae_stage2
+stage:
+  name: vae_stage2
+  previous: vae_stage1
+  max_steps: 20000
+  batch_size: 8
+  frames: [1, 8]
+  val_every: 1000
+  quickstart:
+    max_steps: 60
+    batch_size: 1
+    frames: [2, 4]
+    val_every: 20

@@ -1,0 +1,7 @@
+# One GPU, bf16 mixed precision.
+defaults:
+  - default
+  - _self_
+accelerator: gpu
+devices: 1
+precision: bf16-mixed

@@ -1,0 +1,341 @@
+"""WebDataset streams of schema-v1 shards: training (resampled, mixed, batched in the workers) and validation.
+
+Training, per DataLoader worker (``rank`` and ``world_size`` are captured in the main process):
+
+1. each dataset's shard list is split by rank, then by worker (disjoint shards whenever there are enough;
+   otherwise the split falls back to a coarser level and logs it), and resampled with
+   ``wds.ResampledShards(deterministic=True)`` seeded by ``(seed, rank, worker, epoch)``;
+2. ``wds.tarfile_to_samples`` expands tars into raw samples (bytes), the datasets are mixed by weight, and
+   ``wds.shuffle`` shuffles the still-encoded samples;
+3. samples are batched: clip mode draws one ``T`` per batch from ``num_frames`` and a random ``T``-frame
+   window per clip (clips shorter than ``T`` wait in a small buffer for a smaller ``T``); image mode draws
+   ``frames_per_clip`` single frames per clip and shuffles them. Only the chosen frames are decoded.
+
+Batches leave the workers as uint8 / float16 / bool / float32 tensors (see :mod:`gcrafter.data.targets`).
+A sample that fails to decode is skipped with a logged warning and counted in :data:`SKIPPED`.
+"""
+
+from __future__ import annotations
+
+import logging
+import random
+from collections import Counter
+from dataclasses import dataclass
+
+import torch
+import webdataset as wds
+from torch.utils.data import IterableDataset, get_worker_info
+
+from .decode import decode_window, has_priors, sample_meta
+
+__all__ = ["SKIPPED", "SkipCounter", "Source", "TrainStream", "ValStream", "collate", "split_urls"]
+
+log = logging.getLogger(__name__)
+
+MAX_CONSECUTIVE_FAILURES = 1000  # broken samples in a row before a stream gives up (a systematic problem)
+MAX_EMPTY_SHARDS = 200  # shards in a row without a readable sample before a stream gives up
+
+
+class SkipCounter:
+    """Counts skipped samples by reason, per process (each DataLoader worker has its own)."""
+
+    def __init__(self) -> None:
+        self.counts: Counter = Counter()
+
+    def add(self, reason: str, where: str, detail: object = "") -> None:
+        self.counts[reason] += 1
+        log.warning("skipped sample %s (%s): %s [%d skipped so far in this process: %s]", where, reason, detail,
+                    sum(self.counts.values()), dict(self.counts))
+
+    def total(self) -> int:
+        return sum(self.counts.values())
+
+    def reset(self) -> None:
+        self.counts.clear()
+
+
+SKIPPED = SkipCounter()
+
+
+@dataclass(frozen=True)
+class Source:
+    """One dataset's shards and its mixing weight."""
+
+    name: str
+    urls: tuple[str, ...]
+    weight: float = 1.0
+
+
+def split_urls(urls: tuple[str, ...], rank: int, world_size: int, worker: int, num_workers: int,
+               name: str = "") -> tuple[str, ...]:
+    """This (rank, worker)'s disjoint share of ``urls``; coarser shares (logged) when there are too few."""
+    if len(urls) >= world_size * num_workers:
+        return urls[rank * num_workers + worker :: world_size * num_workers]
+    if len(urls) >= world_size:
+        log.info("%s: %d shards < %d ranks x %d workers: workers of a rank share its shards", name, len(urls),
+                 world_size, num_workers)
+        return urls[rank::world_size]
+    log.warning("%s: %d shards < %d ranks: ranks resample the same shards (independent seeds)", name, len(urls),
+                world_size)
+    return urls
+
+
+def collate(items: list[dict]) -> dict:
+    """Stack clips of equal ``T`` into the batch contract (tensors stacked, ``key`` as a list)."""
+    batch = {k: torch.stack([it[k] for it in items]) for k in items[0] if k != "key"}
+    batch["key"] = [it["key"] for it in items]
+    return batch
+
+
+def _mix(streams: list, weights: list[float], rng: random.Random):
+    """Weighted random interleaving of infinite sample streams (``wds.RandomMix`` with a seeded RNG)."""
+    total = float(sum(weights))
+    cum, acc = [], 0.0
+    for w in weights:
+        acc += w / total
+        cum.append(acc)
+    while True:
+        r = rng.random()
+        i = next((j for j, c in enumerate(cum) if r < c), len(cum) - 1)
+        yield next(streams[i])
+
+
+class _Guard:
+    """Stops a stream that only produces broken shards instead of spinning forever."""
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+        self.empty = 0
+
+    def urls(self, src):
+        for item in src:
+            self.empty += 1
+            if self.empty > MAX_EMPTY_SHARDS:
+                raise RuntimeError(f"{self.name}: {MAX_EMPTY_SHARDS} shards in a row gave no readable sample "
+                                   f"(last {item['url']}); the shards are empty or corrupt")
+            yield item
+
+    def samples(self, src):
+        for s in src:
+            self.empty = 0
+            yield s
+
+
+def _tar_handler(exn: Exception) -> bool:
+    """webdataset handler: log, count and continue (a truncated or unreadable tar)."""
+    SKIPPED.add("tar_error", str(exn.args[-1]) if exn.args else "?", repr(exn))
+    return True
+
+
+class _Decoder:
+    """Decodes windows, counting failures; raises after too many consecutive ones."""
+
+    def __init__(self, out_size, priors: str) -> None:
+        self.out_size = tuple(out_size) if out_size is not None else None
+        self.priors = priors
+        self.failures = 0
+
+    def __call__(self, sample: dict, positions: list[int], zoom: float) -> dict | None:
+        where = f"{sample.get('__url__', '?')}:{sample.get('__key__', '?')}"
+        try:
+            use_priors = self.priors != "ignore" and has_priors(sample, positions)
+            if self.priors == "require" and not use_priors:
+                SKIPPED.add("no_prior", where, "priors='require' but the sample has no prior members")
+                return None
+            item = decode_window(sample, positions, self.out_size, zoom, use_priors)
+        except Exception as exc:  # a corrupt sample must never end a long job
+            self.failures += 1
+            SKIPPED.add(type(exc).__name__, where, exc)
+            if self.failures >= MAX_CONSECUTIVE_FAILURES:
+                raise RuntimeError(f"{MAX_CONSECUTIVE_FAILURES} samples in a row failed to decode; last: {where}: "
+                                   f"{exc}") from exc
+            return None
+        self.failures = 0
+        return item
+
+
+def _frame_count(sample: dict) -> int | None:
+    try:
+        return len(sample_meta(sample)["frame_ids"])
+    except Exception as exc:  # bad meta.json: counted like any corrupt sample
+        SKIPPED.add(type(exc).__name__, f"{sample.get('__url__', '?')}:{sample.get('__key__', '?')}", exc)
+        return None
+
+
+def _collate_compatible(items: list[dict]) -> dict:
+    """Collate; prior keys are kept only if every clip of the batch has them."""
+    keys = set(items[0])
+    for it in items[1:]:
+        keys &= set(it)
+    return collate([{k: it[k] for k in it if k in keys} for it in items])
+
+
+class TrainStream(IterableDataset):
+    """Infinite training batches; see the module docstring. All arguments are plain values.
+
+    ``mode``: ``"image"`` (batches ``[B, 1, ...]``) or ``"clip"`` (``[B, T, ...]``, ``T`` uniform in
+    ``num_frames`` per batch). ``zoom_range``: random-resize factors (``(1, 1)`` = off). ``priors``:
+    ``"auto"`` (decode when present), ``"require"`` (skip clips without) or ``"ignore"``.
+    """
+
+    def __init__(
+        self,
+        sources: list[Source],
+        mode: str = "image",
+        num_frames: tuple[int, int] = (1, 1),
+        batch_size: int = 8,
+        frames_per_clip: int = 4,
+        out_size: tuple[int, int] | None = None,
+        zoom_range: tuple[float, float] = (1.0, 1.0),
+        shuffle_buffer: int = 16,
+        seed: int = 0,
+        rank: int = 0,
+        world_size: int = 1,
+        priors: str = "auto",
+    ) -> None:
+        super().__init__()
+        if mode not in ("image", "clip"):
+            raise ValueError(f"mode must be 'image' or 'clip', got {mode!r}")
+        if not sources:
+            raise ValueError("TrainStream needs at least one Source")
+        if priors not in ("auto", "require", "ignore"):
+            raise ValueError(f"priors must be 'auto', 'require' or 'ignore', got {priors!r}")
+        t0, t1 = int(num_frames[0]), int(num_frames[1])
+        if not 1 <= t0 <= t1:
+            raise ValueError(f"num_frames must be [T_min, T_max] with 1 <= T_min <= T_max, got {list(num_frames)}")
+        z0, z1 = float(zoom_range[0]), float(zoom_range[1])
+        if not 1.0 <= z0 <= z1:
+            raise ValueError(f"random_resize must be [min, max] with 1 <= min <= max, got {list(zoom_range)}")
+        self.sources, self.mode, self.num_frames = list(sources), mode, (t0, t1)
+        self.batch_size, self.frames_per_clip = int(batch_size), max(1, int(frames_per_clip))
+        self.out_size, self.zoom_range, self.shuffle_buffer = out_size, (z0, z1), max(1, int(shuffle_buffer))
+        self.seed, self.rank, self.world_size, self.priors = int(seed), int(rank), int(world_size), priors
+        self.epoch = 0  # advanced by the loader in the main process (non-persistent workers)
+        self._iters = 0  # advanced in the worker's copy (persistent workers)
+
+    def _worker(self) -> tuple[int, int]:
+        info = get_worker_info()
+        return (info.id, info.num_workers) if info is not None else (0, 1)
+
+    def _source(self, src: Source, worker: int, num_workers: int, seed: int):
+        urls = split_urls(src.urls, self.rank, self.world_size, worker, num_workers, src.name)
+        guard = _Guard(src.name)
+        shards = wds.ResampledShards(list(urls), seed=seed, deterministic=True, worker_seed=lambda: 0,
+                                     empty_check=True)
+        pipe = wds.DataPipeline(shards, guard.urls, wds.tarfile_to_samples(handler=_tar_handler), guard.samples)
+        return iter(pipe)
+
+    def __iter__(self):
+        worker, num_workers = self._worker()
+        self._iters += 1
+        base = [self.seed, self.rank, worker, self.epoch, self._iters]
+        rng = random.Random(wds.utils.make_seed(*base))
+        streams = [self._source(s, worker, num_workers, wds.utils.make_seed(*base, i))
+                   for i, s in enumerate(self.sources)]
+        samples = _mix(streams, [s.weight for s in self.sources], random.Random(rng.random()))
+        samples = wds.shuffle(self.shuffle_buffer, initial=self.shuffle_buffer, rng=random.Random(rng.random()))(
+            samples
+        )
+        decoder = _Decoder(self.out_size, self.priors)
+        if self.mode == "clip":
+            return self._clip_batches(samples, decoder, rng)
+        return self._image_batches(samples, decoder, rng)
+
+    def _zoom(self, rng: random.Random) -> float:
+        z0, z1 = self.zoom_range
+        return z0 if z0 == z1 else rng.uniform(z0, z1)
+
+    def _clip_batches(self, samples, decoder: _Decoder, rng: random.Random):
+        pending: list[tuple[dict, int]] = []  # clips too short for the current T
+        cap = max(self.batch_size, 4)
+        while True:
+            T = rng.randint(*self.num_frames)
+            items: list[dict] = []
+            for j in range(len(pending) - 1, -1, -1):  # reuse waiting clips that fit this T
+                if len(items) < self.batch_size and pending[j][1] >= T:
+                    sample, n = pending.pop(j)
+                    item = self._window(sample, n, T, decoder, rng)
+                    if item is not None:
+                        items.append(item)
+            while len(items) < self.batch_size:
+                sample = next(samples)
+                n = _frame_count(sample)
+                if n is None:
+                    continue
+                if n < T:
+                    pending.append((sample, n))
+                    if len(pending) > cap:
+                        old, _ = pending.pop(0)
+                        SKIPPED.add("too_short", old.get("__key__", "?"),
+                                    f"clip shorter than every recent T (num_frames={list(self.num_frames)})")
+                    continue
+                item = self._window(sample, n, T, decoder, rng)
+                if item is not None:
+                    items.append(item)
+            yield _collate_compatible(items)
+
+    def _window(self, sample: dict, n: int, T: int, decoder: _Decoder, rng: random.Random) -> dict | None:
+        start = rng.randint(0, n - T)
+        return decoder(sample, list(range(start, start + T)), self._zoom(rng))
+
+    def _image_batches(self, samples, decoder: _Decoder, rng: random.Random):
+        buffer: list[dict] = []
+        size = max(self.batch_size, 2 * self.frames_per_clip, self.shuffle_buffer)
+        while True:
+            while len(buffer) < size:
+                sample = next(samples)
+                n = _frame_count(sample)
+                if n is None:
+                    continue
+                for p in rng.sample(range(n), min(self.frames_per_clip, n)):
+                    item = decoder(sample, [p], self._zoom(rng))
+                    if item is not None:
+                        buffer.append(item)
+            picked = []
+            for _ in range(self.batch_size):
+                k = rng.randrange(len(buffer))
+                buffer[k], buffer[-1] = buffer[-1], buffer[k]
+                picked.append(buffer.pop())
+            yield _collate_compatible(picked)
+
+
+class ValStream(IterableDataset):
+    """A fixed validation set: shards in order, no shuffle or resampling, the first ``clips`` clips (per source)
+    of at least ``T`` frames, window = their first ``T`` frames, no augmentation. Use with ``num_workers=0``;
+    every rank sees the same clips.
+    """
+
+    def __init__(self, sources: list[Source], num_frames: int = 1, clips: int = 4, batch_size: int = 1,
+                 out_size: tuple[int, int] | None = None, priors: str = "auto") -> None:
+        super().__init__()
+        self.sources, self.T, self.clips = list(sources), max(1, int(num_frames)), int(clips)
+        self.batch_size, self.out_size, self.priors = max(1, int(batch_size)), out_size, priors
+
+    def _items(self):
+        decoder = _Decoder(self.out_size, self.priors)
+        for src in self.sources:
+            taken = 0
+            pipe = wds.DataPipeline(wds.SimpleShardList(list(src.urls)), wds.tarfile_to_samples(handler=_tar_handler))
+            for sample in pipe:
+                if taken >= self.clips:
+                    break
+                n = _frame_count(sample)
+                if n is None or n < self.T:
+                    continue
+                item = decoder(sample, list(range(self.T)), 1.0)
+                if item is not None:
+                    taken += 1
+                    yield item
+            if taken < self.clips:
+                log.info("%s: validation found %d clips of >= %d frames (asked for %d)", src.name, taken, self.T,
+                         self.clips)
+
+    def __iter__(self):
+        batch: list[dict] = []
+        for item in self._items():
+            batch.append(item)
+            if len(batch) == self.batch_size:
+                yield _collate_compatible(batch)
+                batch = []
+        if batch:
+            yield _collate_compatible(batch)

@@ -1,0 +1,129 @@
+"""The paper's evaluation protocol over one benchmark folder (Tables 1 and 2), per clip and per dataset.
+
+- ``point`` (Table 1, released ``eval.py``): one least-squares scale per video over all xyz of GT-valid
+  pixels (1/z-weighted by default for sintel, kitti and monkaa, as the release's ``eval.sh``), Rel^p and
+  delta^p; depth = the point map's z with its own z-only scale, Rel^d and delta^d. Point-map predictions only.
+- ``depth`` (Table 2, released ``eval_depth.py``): scale and shift on z (same weighting default) for point
+  maps, or in disparity space for ``disparity`` predictions (then inverted), or on z for ``depth``
+  predictions (both unweighted, as released); clipped to ``[1e-3, max_depth]`` with the dataset's cap.
+
+Both use :mod:`gcrafter.metrics.functional`. A clip's value is the mean over its frames that have a valid
+GT pixel (the release gives NaN for a clip with an empty frame; here such frames are skipped and counted);
+a dataset's value is the mean over its evaluated clips. Missing or malformed files are recorded by name
+and the evaluation goes on.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import torch
+from tqdm import tqdm
+
+from gcrafter.metrics.functional import affine_depth_errors, point_map_errors
+
+from .gt import GTClip, GTError, load_gt, read_filename_list
+from .predictions import Prediction, PredictionError, load_prediction
+
+__all__ = ["MAX_DEPTH", "POINT_KEYS", "DEPTH_KEYS", "WEIGHTED", "ProtocolConfig", "evaluate_benchmark", "evaluate_clip"]
+
+log = logging.getLogger("gcrafter.eval")
+
+# Depth caps of the affine protocol (released eval_depth.sh); DIODE has none in the release (our choice).
+MAX_DEPTH = {"scannet": 10.0, "gmu_kitchens": 10.0, "sintel": 70.0, "kitti": 80.0, "monkaa": 100.0, "ddad": 250.0,
+             "diode": 300.0}
+WEIGHTED = frozenset({"sintel", "kitti", "monkaa"})  # 1/z-weighted alignment by default (released eval.sh)
+POINT_KEYS = ("rel_p", "delta_p", "rel_d", "delta_d")
+DEPTH_KEYS = ("rel_d", "delta_d")
+
+
+@dataclass(frozen=True)
+class ProtocolConfig:
+    """How one dataset is scored; :meth:`for_dataset` fills the paper's defaults."""
+
+    dataset: str
+    use_weight: bool
+    max_depth: float
+
+    @classmethod
+    def for_dataset(cls, dataset: str, use_weight: bool | None = None, max_depth: float | None = None) -> ProtocolConfig:
+        if max_depth is None:
+            if dataset not in MAX_DEPTH:
+                raise ValueError(f"dataset {dataset!r} has no default max depth; pass --max-depth "
+                                 f"(known: {', '.join(sorted(MAX_DEPTH))})")
+            max_depth = MAX_DEPTH[dataset]
+        return cls(dataset, dataset in WEIGHTED if use_weight is None else use_weight, float(max_depth))
+
+
+def _clip_mean(errors: dict[str, torch.Tensor], keys: tuple[str, ...]) -> dict[str, float | None]:
+    """Mean over the frames with a valid GT pixel; ``None`` values when there is none."""
+    valid = errors["valid"]
+    if not bool(valid.any()):
+        return {k: None for k in keys}
+    return {k: float(errors[k][valid].double().mean()) for k in keys}
+
+
+def evaluate_clip(pred: Prediction, gt: GTClip, cfg: ProtocolConfig) -> dict:
+    """Both protocols on one clip: ``{"point": {...} | None, "depth": {...}, "frames", "valid_frames"}``."""
+    out: dict = {"prediction": pred.kind, "frames": int(gt.shape[0])}
+    if pred.resized_from is not None:
+        out["resized_from"] = list(pred.resized_from)
+    if pred.kind == "point_map":
+        e = point_map_errors(pred.values, gt.point_map, gt.valid_mask, use_weight=cfg.use_weight)
+        out["point"] = _clip_mean(e, POINT_KEYS) | {"scale_p": float(e["scale_p"]), "scale_d": float(e["scale_d"])}
+        out["valid_frames"] = int(e["valid"].sum())
+        d = affine_depth_errors(pred.values[..., 2], gt.depth, gt.valid_mask, cfg.max_depth, "depth", cfg.use_weight)
+    else:
+        out["point"] = None
+        space = "disparity" if pred.kind == "disparity" else "depth"
+        d = affine_depth_errors(pred.values, gt.depth, gt.valid_mask, cfg.max_depth, space, use_weight=False)
+    out["depth"] = _clip_mean(d, DEPTH_KEYS)
+    out["depth_valid_frames"] = int(d["valid"].sum())
+    if d.get("degenerate"):
+        out["depth_degenerate"] = True  # fewer than 10 valid GT pixels: scored 0, as released
+    out.setdefault("valid_frames", out["depth_valid_frames"])
+    return out
+
+
+def _mean(clips: list[dict], protocol: str, keys: tuple[str, ...]) -> dict[str, float] | None:
+    rows = [c[protocol] for c in clips if c.get(protocol) is not None]
+    rows = [r for r in rows if all(r[k] is not None for k in keys)]  # clips without any valid frame
+    if not rows:
+        return None
+    return {k: sum(r[k] for r in rows) / len(rows) for k in keys} | {"clips": len(rows)}
+
+
+def evaluate_benchmark(
+    gt_dir: str | Path, pred_dir: str | Path, cfg: ProtocolConfig, method: str | None = None, progress: bool = True
+) -> dict:
+    """Score every clip of ``gt_dir`` against ``pred_dir``; the report dict (see :mod:`gcrafter.eval.report`)."""
+    gt_dir, pred_dir = Path(gt_dir), Path(pred_dir)
+    entries = read_filename_list(gt_dir)
+    clips: dict[str, dict] = {}
+    errors: dict[str, str] = {}
+    for entry in tqdm(entries, desc=f"evaluate {cfg.dataset}", unit="clip", disable=not progress):
+        try:
+            gt = load_gt(gt_dir / entry.data)
+            pred = load_prediction(pred_dir / entry.prediction, gt.shape)
+            clips[entry.video] = evaluate_clip(pred, gt, cfg)
+        except (GTError, PredictionError) as e:
+            errors[entry.video] = str(e)
+            print(f"gcrafter-evaluate: {e}", file=sys.stderr)
+    evaluated = list(clips.values())
+    summary = {"point": _mean(evaluated, "point", POINT_KEYS), "depth": _mean(evaluated, "depth", DEPTH_KEYS)}
+    return {
+        "schema": 1,
+        "method": method or pred_dir.resolve().parent.name,
+        "dataset": cfg.dataset,
+        "gt": str(gt_dir),
+        "pred": str(pred_dir),
+        "protocol": asdict(cfg),
+        "clips_total": len(entries),
+        "clips_evaluated": len(clips),
+        "summary": summary,
+        "clips": clips,
+        "errors": errors,
+    }

@@ -1,0 +1,95 @@
+"""Tiny randomly initialised components in the released folder layouts (smoke runs and tests, no weights).
+
+``write_tiny_components(root)`` writes, with ``save_pretrained``:
+
+    root/model/point_map_vae/   PointMapVAE (2 levels, 32/64 channels)
+    root/model/unet_determ/     UNetSpatioTemporalConditionModelVid2vid, 8 input channels
+    root/model/unet_diff/       the same with 12 input channels
+    root/svd/model_index.json   Stable Video Diffusion layout
+    root/svd/vae/               AutoencoderKLTemporalDecoder (diffusers' SVD test config, x2 downsampling)
+    root/svd/image_encoder/     CLIPVisionModelWithProjection (32-d embeddings)
+    root/svd/feature_extractor/ CLIPImageProcessor
+    root/svd/scheduler/         EulerDiscreteScheduler with SVD-xt's configuration
+
+so ``GeometryCrafterPipeline.from_pretrained(root/"model", root/"svd")`` loads them exactly like the released
+checkpoints. The outputs are meaningless; only shapes, code paths and timings are real.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import torch
+from diffusers import AutoencoderKLTemporalDecoder, EulerDiscreteScheduler
+
+from gcrafter.models import TINY_SVD_VAE_CONFIG, PointMapVAE
+from gcrafter.models.conditioning import TINY_CLIP_CONFIG, ClipFrameEncoder
+from gcrafter.models.unet import UNetSpatioTemporalConditionModelVid2vid, tiny_unet_config
+
+__all__ = ["SVD_XT_SCHEDULER_CONFIG", "TINY_PMAP_VAE_CONFIG", "write_tiny_components"]
+
+TINY_PMAP_VAE_CONFIG = {
+    "in_channels": 4,
+    "latent_channels": 4,
+    "enc_down_block_types": ["DownEncoderBlock2D", "DownEncoderBlock2D"],
+    "enc_block_out_channels": [32, 64],
+    "enc_layers_per_block": 1,
+    "dec_block_out_channels": [64, 64],
+    "dec_layers_per_block": 1,
+    "out_channels": [1, 1, 1],
+    "mid_block_add_attention": True,
+    "offset_scale_factor": 0.1,
+}
+
+# stabilityai/stable-video-diffusion-img2vid-xt scheduler/scheduler_config.json
+SVD_XT_SCHEDULER_CONFIG = {
+    "beta_end": 0.012,
+    "beta_schedule": "scaled_linear",
+    "beta_start": 0.00085,
+    "interpolation_type": "linear",
+    "num_train_timesteps": 1000,
+    "prediction_type": "v_prediction",
+    "sigma_max": 700.0,
+    "sigma_min": 0.002,
+    "steps_offset": 1,
+    "timestep_spacing": "leading",
+    "timestep_type": "continuous",
+    "trained_betas": None,
+    "use_karras_sigmas": True,
+}
+
+MODEL_INDEX = {
+    "_class_name": "StableVideoDiffusionPipeline",
+    "_diffusers_version": "0.24.0.dev0",
+    "feature_extractor": ["transformers", "CLIPImageProcessor"],
+    "image_encoder": ["transformers", "CLIPVisionModelWithProjection"],
+    "scheduler": ["diffusers", "EulerDiscreteScheduler"],
+    "unet": ["diffusers", "UNetSpatioTemporalConditionModel"],
+    "vae": ["diffusers", "AutoencoderKLTemporalDecoder"],
+}
+
+
+def write_tiny_components(root: str | Path, seed: int = 0, variants: tuple[str, ...] = ("determ", "diff")) -> tuple[Path, Path]:
+    """Write tiny random components under ``root``; returns ``(model_dir, svd_dir)``. Deterministic in ``seed``."""
+    root = Path(root)
+    model_dir, svd_dir = root / "model", root / "svd"
+    gen_state = torch.random.get_rng_state()
+    try:
+        torch.manual_seed(seed)
+        pmap = PointMapVAE(**TINY_PMAP_VAE_CONFIG)
+        # the released zero-conv makes the residual encoder a no-op at init: give it small random weights so that
+        # the prior's channels reach the latent in smoke runs and tests
+        torch.nn.init.normal_(pmap.encoder.conv_out.weight, std=0.05)
+        pmap.save_pretrained(model_dir / "point_map_vae")
+        for variant in variants:
+            in_ch = {"determ": 8, "diff": 12}[variant]
+            unet = UNetSpatioTemporalConditionModelVid2vid(**tiny_unet_config(in_ch, TINY_CLIP_CONFIG["projection_dim"]))
+            unet.save_pretrained(model_dir / f"unet_{variant}")
+        AutoencoderKLTemporalDecoder(**TINY_SVD_VAE_CONFIG).save_pretrained(svd_dir / "vae")
+        ClipFrameEncoder.tiny().save_pretrained(svd_dir)
+        EulerDiscreteScheduler(**SVD_XT_SCHEDULER_CONFIG).save_pretrained(svd_dir / "scheduler")
+        (svd_dir / "model_index.json").write_text(json.dumps(MODEL_INDEX, indent=2))
+    finally:
+        torch.random.set_rng_state(gen_state)
+    return model_dir, svd_dir

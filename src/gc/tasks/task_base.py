@@ -1,0 +1,139 @@
+"""Shared LightningModule plumbing: optimiser from ``_partial_`` factories, bad-batch guard, step logging.
+
+Subclasses implement ``trainable_parameters()`` and call :meth:`TrainTask.guard_loss` on their loss. Logged:
+``train/grad_norm`` (before clipping), ``train/lr``, ``train/frames_per_s``, ``train/skipped_batches``.
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+import math
+import time
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+import lightning as L
+import torch
+from torch import nn
+
+__all__ = ["TrainTask", "describe_factory", "plain"]
+
+log = logging.getLogger(__name__)
+
+
+def plain(value: Any) -> Any:
+    """Config containers (DictConfig, ListConfig, tuples) -> plain ``dict`` / ``list`` (for hparams and JSON)."""
+    if isinstance(value, Mapping):
+        return {str(k): plain(v) for k, v in value.items()}
+    if isinstance(value, Sequence) and not isinstance(value, (str, bytes)):
+        return [plain(v) for v in value]
+    return value
+
+
+def describe_factory(factory: Callable | None) -> dict | None:
+    """A ``functools.partial`` (Hydra ``_partial_``) as ``{"target": "module.Name", **keywords}`` for hparams."""
+    if factory is None:
+        return None
+    func = factory.func if isinstance(factory, functools.partial) else factory
+    keywords = factory.keywords if isinstance(factory, functools.partial) else {}
+    return {"target": f"{func.__module__}.{getattr(func, '__qualname__', repr(func))}", **plain(keywords)}
+
+
+class TrainTask(L.LightningModule):
+    """Base task. ``optimizer(params=...)`` and ``scheduler(optimizer=...)`` are ``_partial_`` factories.
+
+    :param max_skipped_batches: a run stops (RuntimeError) once more batches than this had a non-finite loss
+        or gradient.
+    """
+
+    def __init__(self, optimizer: Callable, scheduler: Callable | None = None, max_skipped_batches: int = 100):
+        super().__init__()
+        self.optimizer_factory = optimizer
+        self.scheduler_factory = scheduler
+        self.max_skipped_batches = int(max_skipped_batches)
+        self.skipped_batches = 0
+        self._step_started = 0.0
+        self._step_frames = 0
+        self._loss_skipped = False
+
+    # -- optimisation -----------------------------------------------------------------------------------
+
+    def trainable_parameters(self) -> list[nn.Parameter]:
+        """Parameters the optimiser updates (default: every parameter with ``requires_grad``)."""
+        return [p for p in self.parameters() if p.requires_grad]
+
+    def configure_optimizers(self):
+        params = self.trainable_parameters()
+        if not params:
+            raise ValueError(f"{type(self).__name__}: no trainable parameters (check the stage's freezing options)")
+        missing = {id(p) for p in self.parameters() if p.requires_grad} - {id(p) for p in params}
+        if missing:
+            raise ValueError(f"{type(self).__name__}: {len(missing)} parameters require grad but are not optimised")
+        optimizer = self.optimizer_factory(params=params)
+        if self.scheduler_factory is None:
+            return optimizer
+        scheduler = self.scheduler_factory(optimizer=optimizer)
+        return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "step"}}
+
+    # -- bad batches ------------------------------------------------------------------------------------
+
+    def _count_skipped(self, reason: str) -> None:
+        self.skipped_batches += 1
+        log.warning("step %d: skipped batch %d (%s)", self.global_step, self.skipped_batches, reason)
+        if self.skipped_batches > self.max_skipped_batches:
+            raise RuntimeError(
+                f"{self.skipped_batches} batches had a non-finite loss or gradient (limit "
+                f"model.max_skipped_batches={self.max_skipped_batches}); stopping. Check the data (corrupt depth?) "
+                "and the learning rate, or resume from the last good checkpoint with resume=RUN_DIR."
+            )
+
+    def guard_loss(self, loss: torch.Tensor) -> torch.Tensor | None:
+        """``loss`` if finite; otherwise count the batch and return None (single process: Lightning skips it).
+
+        Under DDP the non-finite loss is returned: every rank then sees a non-finite gradient after the
+        all-reduce, and :meth:`on_before_optimizer_step` drops the step on all ranks alike.
+        """
+        if bool(torch.isfinite(loss)):
+            return loss
+        self._count_skipped(f"non-finite loss {float(loss)}")
+        self._loss_skipped = True
+        self.log("train/skipped_batches", float(self.skipped_batches), on_step=True, rank_zero_only=True)
+        return loss if self.trainer.world_size > 1 else None
+
+    def on_before_optimizer_step(self, optimizer: torch.optim.Optimizer) -> None:
+        grads = [p.grad for group in optimizer.param_groups for p in group["params"] if p.grad is not None]
+        if not grads:
+            return
+        norm = torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(g.detach().float()) for g in grads]))
+        if not math.isfinite(float(norm)):
+            if not self._loss_skipped:  # a non-finite loss was counted already
+                self._count_skipped(f"non-finite gradient norm {float(norm)}")
+            for group in optimizer.param_groups:
+                for p in group["params"]:
+                    p.grad = None  # optimisers skip parameters without a gradient: no update this step
+            return
+        self.log("train/grad_norm", norm, on_step=True, prog_bar=False)
+        self.log("train/lr", optimizer.param_groups[0]["lr"], on_step=True)
+        self.log("train/skipped_batches", float(self.skipped_batches), on_step=True)
+
+    # -- throughput -------------------------------------------------------------------------------------
+
+    def on_train_batch_start(self, batch: Any, batch_idx: int) -> None:
+        self._step_started = time.perf_counter()
+        self._loss_skipped = False
+        rgb = batch.get("rgb") if isinstance(batch, Mapping) else None
+        self._step_frames = int(rgb.shape[0] * rgb.shape[1]) if rgb is not None else 0
+
+    def on_train_batch_end(self, outputs: Any, batch: Any, batch_idx: int) -> None:
+        elapsed = time.perf_counter() - self._step_started
+        if self._step_frames and elapsed > 0:
+            self.log("train/frames_per_s", self._step_frames / elapsed, on_step=True)
+
+    # -- checkpoint state -------------------------------------------------------------------------------
+
+    def on_save_checkpoint(self, checkpoint: dict) -> None:
+        checkpoint["skipped_batches"] = self.skipped_batches
+
+    def on_load_checkpoint(self, checkpoint: dict) -> None:
+        self.skipped_batches = int(checkpoint.get("skipped_batches", 0))

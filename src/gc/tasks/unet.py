@@ -1,0 +1,261 @@
+"""UNet training, stage 1 (whole UNet, clips of 1-25 frames) and stage 2 (temporal layers only, 1-110 frames),
+for the diffusion (``diff``) and the deterministic (``determ``) variant.
+
+EDM objective (paper eq. unet_loss): ``log sigma ~ N(0.7, 1.6^2)``, ``z_t = z_pmap + sigma n``,
+``lambda(sigma) = (sigma^2 + 1) / sigma^2``, ``D = c_skip z_t + c_out F([c_in z_t, z_video, z_prior]; c_noise)``.
+The deterministic variant has the same target: ``D = -F([z_prior, z_video]; 1.6378)`` (EDM at sigma = 700,
+so its weight is lambda(700) = 1 + 2e-6). Validation samples with 5 Euler steps over SVD's Karras sigmas
+(diff) or the one-shot pass (determ), decodes with the point-map VAE and logs ``val/rel_p``, ``val/delta_p``,
+``val/rel_d``, ``val/delta_d``. Networks: :mod:`gcrafter.tasks.unet_build`; inputs: :mod:`gcrafter.tasks.unet_inputs`.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Mapping
+from pathlib import Path
+
+import torch
+
+from gcrafter.data.targets import make_targets
+from gcrafter.losses import edm_loss, sample_log_normal_sigma
+from gcrafter.metrics import PointMapMetrics
+from gcrafter.models.conditioning import added_time_ids, latent_scaling_factor
+from gcrafter.models.edm import DETERM_SIGMA, EDMDenoiser, euler_sample, karras_sigmas
+from gcrafter.models.pmap_recovery import heads_to_points
+from gcrafter.models.priors import prior_name
+from gcrafter.models.unet import temporal_parameters
+
+from .task_base import TrainTask, describe_factory, plain
+from .unet_build import (
+    PMAP_VAE_DIR,
+    UNET_DIRS,
+    build_clip,
+    build_svd_vae,
+    build_unet,
+    export_svd,
+    load_point_map_vae,
+)
+from .unet_inputs import UNetInputs, make_unet_inputs
+
+__all__ = ["UNetStage1Task", "UNetStage2Task", "UNetTask"]
+
+log = logging.getLogger(__name__)
+
+
+class UNetTask(TrainTask):
+    """Shared training step, validation and export of both UNet stages.
+
+    :param svd: ``svd`` config node (``dir``, or ``tiny_vae`` + ``tiny_image_encoder``).
+    :param unet: ``unet`` config node (``pretrained`` DepthCrafter folder or ``tiny`` kwargs); stage 1 only.
+    :param prior: a prior callable (``gcrafter.models.priors``) used when a clip has no stored prior; None = the
+        no-prior ablation (8-channel diff UNet, zero prior latent for determ).
+    :param variant: ``diff`` (EDM diffusion) or ``determ`` (one-shot deterministic).
+    :param vae_from: point-map VAE source overriding ``init_from`` (latent-alignment ablation).
+    :param use_stored_priors: use the shard's ``prior_*`` members when present.
+    :param p_mean, p_std: EDM log-normal noise schedule.
+    :param val_steps: Euler steps of the validation sampler (diff).
+    :param gradient_checkpointing: checkpoint the UNet's blocks.
+    :param chunk_size: frames per chunk of the frozen encoders and the decoder.
+    """
+
+    stage = 1
+
+    def __init__(
+        self,
+        svd: Mapping,
+        unet: Mapping,
+        prior: Callable | None,
+        optimizer: Callable,
+        scheduler: Callable | None = None,
+        variant: str = "diff",
+        vae_from: str | None = None,
+        use_stored_priors: bool = True,
+        p_mean: float = 0.7,
+        p_std: float = 1.6,
+        val_steps: int = 5,
+        gradient_checkpointing: bool = False,
+        chunk_size: int = 16,
+        robust_disparity: bool = False,
+        max_skipped_batches: int = 100,
+        init_from: str | None = None,
+    ):
+        super().__init__(optimizer, scheduler, max_skipped_batches)
+        if variant not in UNET_DIRS:
+            raise ValueError(f"model.variant must be one of {sorted(UNET_DIRS)}, got {variant!r}")
+        self.save_hyperparameters({
+            "stage": self.stage, "svd": plain(svd), "unet": plain(unet), "prior": prior_name(prior),
+            "variant": variant, "vae_from": vae_from, "use_stored_priors": use_stored_priors, "p_mean": p_mean,
+            "p_std": p_std, "val_steps": val_steps, "gradient_checkpointing": gradient_checkpointing,
+            "chunk_size": chunk_size, "robust_disparity": robust_disparity, "init_from": init_from,
+            "optimizer": describe_factory(optimizer), "scheduler": describe_factory(scheduler),
+        })
+        self.variant, self.use_prior = variant, prior is not None
+        self.use_stored_priors = bool(use_stored_priors)
+        self.p_mean, self.p_std, self.val_steps = float(p_mean), float(p_std), int(val_steps)
+        self.chunk_size, self.robust_disparity = int(chunk_size), bool(robust_disparity)
+        # frozen networks first (same construction order as the VAE task: identical tiny random weights)
+        self.svd_vae = build_svd_vae(svd, init_from)
+        self.clip = build_clip(svd, init_from)
+        self.pmap_vae, self.vae_dir = load_point_map_vae(vae_from, init_from)
+        if isinstance(prior, torch.nn.Module):
+            prior.requires_grad_(False)
+        object.__setattr__(self, "prior", prior)  # not a submodule: no prior weights in checkpoints or exports
+        self.unet = build_unet(self.stage, unet, variant, self.use_prior, init_from, self.clip.embed_dim)
+        self.denoiser = EDMDenoiser(self.unet)
+        if gradient_checkpointing:
+            self.unet.enable_gradient_checkpointing()
+        self.freeze_for_stage()
+        self.val_metrics = PointMapMetrics()
+        self.latest_visuals: dict[str, torch.Tensor] = {}
+        log.info("UNet stage %d, variant %s, prior %s, %d input channels, %.1f M trainable parameters", self.stage,
+                 variant, prior_name(prior), self.unet.config.in_channels,
+                 sum(p.numel() for p in self.trainable_parameters()) / 1e6)
+
+    # -- parameters -------------------------------------------------------------------------------------
+
+    def freeze_for_stage(self) -> None:
+        """Stage 1 trains the whole UNet; the SVD VAE, CLIP and point-map VAE stay frozen."""
+        self.unet.requires_grad_(True)
+
+    def trainable_parameters(self) -> list[torch.nn.Parameter]:
+        return [p for p in self.unet.parameters() if p.requires_grad]
+
+    def train(self, mode: bool = True):
+        super().train(mode)
+        for frozen in (self.svd_vae, self.clip, self.pmap_vae):
+            frozen.eval()
+        return self
+
+    # -- forward ----------------------------------------------------------------------------------------
+
+    def targets(self, batch: dict) -> dict:
+        """The batch's :func:`make_targets` keys (computed here when the DataModule did not merge them)."""
+        if "vae_input" in batch and batch["vae_input"].shape[2] == 4:
+            return batch
+        return {**batch, **make_targets(batch, robust_disparity=self.robust_disparity)}
+
+    def encode(self, batch: dict) -> tuple[dict, UNetInputs]:
+        targets = self.targets(batch)
+        inputs = make_unet_inputs(batch, targets, self.svd_vae, self.pmap_vae, self.clip, self.prior, self.use_prior,
+                                  self.use_stored_priors, self.chunk_size)
+        return targets, inputs
+
+    def _time_ids(self, inputs: UNetInputs) -> torch.Tensor:
+        return added_time_ids(inputs.target.shape[0], self.unet, dtype=inputs.target.dtype, device=inputs.target.device)
+
+    def _prior_or_zeros(self, inputs: UNetInputs) -> torch.Tensor:
+        return inputs.prior_latents if inputs.prior_latents is not None else torch.zeros_like(inputs.video_latents)
+
+    def denoise(self, x: torch.Tensor, sigma: torch.Tensor, inputs: UNetInputs) -> torch.Tensor:
+        """Diffusion ``D(x; sigma)`` with the video (and prior) latents as channel conditioning."""
+        cond = inputs.video_latents
+        if inputs.prior_latents is not None:
+            cond = torch.cat([cond, inputs.prior_latents], dim=2)  # [B, T, 8, h, w]
+        return self.denoiser(x, sigma, cond, inputs.embeddings, self._time_ids(inputs))
+
+    def predict_deterministic(self, inputs: UNetInputs) -> torch.Tensor:
+        return self.denoiser.deterministic(self._prior_or_zeros(inputs), inputs.video_latents, inputs.embeddings,
+                                           self._time_ids(inputs))
+
+    def loss(self, inputs: UNetInputs, prefix: str, generator: torch.Generator | None = None):
+        """EDM loss of one batch; returns ``(loss, metrics)``."""
+        z = inputs.target  # [B, T, 4, h, w]
+        B = z.shape[0]
+        if self.variant == "determ":
+            sigma = torch.full((B,), DETERM_SIGMA, device=z.device)
+            denoised = self.predict_deterministic(inputs)
+        else:
+            sigma = sample_log_normal_sigma(B, self.p_mean, self.p_std, generator=generator).to(z.device)  # [B]
+            gen_dev = generator.device if generator is not None else z.device
+            noise = torch.randn(z.shape, generator=generator, device=gen_dev).to(z.device)
+            denoised = self.denoise(z + sigma.view(B, 1, 1, 1, 1) * noise, sigma, inputs)
+        loss, metrics = edm_loss(denoised.float(), z, sigma, prefix=prefix)
+        metrics[f"{prefix}/loss"] = loss.detach()
+        return loss, metrics
+
+    @torch.no_grad()
+    def sample(self, inputs: UNetInputs, generator: torch.Generator | None = None) -> torch.Tensor:
+        """Predicted scaled latents ``[B, T, 4, h, w]``: 5-step Euler (diff) or the one-shot pass (determ)."""
+        if self.variant == "determ":
+            return self.predict_deterministic(inputs).float()
+        sigmas = karras_sigmas(self.val_steps, device=inputs.target.device)
+        return euler_sample(lambda x, s: self.denoise(x, s, inputs), tuple(inputs.target.shape), sigmas=sigmas,
+                            generator=generator, device=inputs.target.device)
+
+    @torch.no_grad()
+    def decode(self, latents: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Scaled latents ``[B, T, 4, h, w]`` -> ``points [B, T, H, W, 3]``, ``mask [B, T, H, W]`` (per-frame focal)."""
+        B, T = latents.shape[:2]
+        z = latents.flatten(0, 1) / latent_scaling_factor(self.svd_vae)  # [B*T, 4, h, w]
+        with torch.autocast(device_type=z.device.type, enabled=False):
+            heads = torch.cat(self.pmap_vae.decode(z.float(), num_frames=T), dim=1).unflatten(0, (B, T))
+        return heads_to_points(heads.float(), "decoupled", per_frame=True)
+
+    # -- Lightning hooks --------------------------------------------------------------------------------
+
+    def training_step(self, batch: dict, batch_idx: int):
+        _, inputs = self.encode(batch)
+        loss, metrics = self.loss(inputs, "train")
+        B = int(inputs.target.shape[0])
+        self.log("train/loss", metrics.pop("train/loss"), on_step=True, prog_bar=True, batch_size=B)
+        self.log_dict(metrics, on_step=True, batch_size=B)
+        if self.use_prior:
+            self.log("train/prior_stored_fraction", inputs.prior_stored / B, on_step=True, batch_size=B)
+        if inputs.bad_prior_pixels:
+            log.warning("step %d: %d non-finite prior points were masked out", self.global_step, inputs.bad_prior_pixels)
+        return self.guard_loss(loss)
+
+    def validation_step(self, batch: dict, batch_idx: int) -> None:
+        targets, inputs = self.encode(batch)
+        gen = torch.Generator(device=inputs.target.device).manual_seed(1000 + batch_idx)  # same noise every validation
+        _, metrics = self.loss(inputs, "val", generator=gen)
+        B = int(inputs.target.shape[0])
+        self.log_dict(metrics, on_epoch=True, batch_size=B, sync_dist=True)
+        points, pred_mask = self.decode(self.sample(inputs, generator=gen))
+        self.val_metrics.update(points.float(), targets["points"].float(), targets["mask"])
+        if batch_idx == 0:
+            self.latest_visuals = {
+                "rgb": ((targets["video"][0].float() + 1.0) / 2.0).clamp(0, 1).cpu(),  # [T, 3, H, W]
+                "gt_points": targets["points"][0].float().cpu(),  # [T, H, W, 3]
+                "gt_mask": targets["mask"][0].cpu(),  # [T, H, W]
+                "pred_points": points[0].float().cpu(),  # [T, H, W, 3]
+                "pred_mask": pred_mask[0].cpu(),  # [T, H, W]
+            }
+
+    def on_validation_epoch_end(self) -> None:
+        results = self.val_metrics.compute()
+        self.log_dict({f"val/{k}": v.float() for k, v in results.items() if k in PointMapMetrics.keys})
+        self.val_metrics.reset()
+
+    # -- export -----------------------------------------------------------------------------------------
+
+    def export(self, out_dir: str | Path) -> Path:
+        """Write ``point_map_vae/`` + ``unet_<variant>/`` (+ ``svd/`` for tiny SVD components) into ``out_dir``."""
+        out_dir = Path(out_dir)
+        self.unet.save_pretrained(out_dir / UNET_DIRS[self.variant])
+        self.pmap_vae.save_pretrained(out_dir / PMAP_VAE_DIR)
+        if self.hparams["svd"].get("dir") is None:
+            export_svd(out_dir, self.svd_vae, self.clip)
+        return out_dir / UNET_DIRS[self.variant]
+
+
+class UNetStage1Task(UNetTask):
+    """Stage 1: the whole UNet on short clips (paper: 1-25 frames), from DepthCrafter's UNet (widened)."""
+
+    stage = 1
+
+
+class UNetStage2Task(UNetTask):
+    """Stage 2: only the temporal layers (temporal transformer blocks, temporal resnets, mixers), long clips
+    (paper: 1-110 frames), from UNet stage 1's export (``init_from``), with gradient checkpointing."""
+
+    stage = 2
+
+    def freeze_for_stage(self) -> None:
+        self.unet.requires_grad_(False)
+        params = temporal_parameters(self.unet)
+        if not params:
+            raise ValueError("UNet stage 2: the UNet has no temporal layers to train")
+        for _, p in params:
+            p.requires_grad_(True)

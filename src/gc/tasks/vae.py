@@ -1,0 +1,270 @@
+"""Point-map VAE training, stage 1 (images, residual encoder + decoder from scratch) and stage 2 (videos,
+the decoder's temporal layers only). The frozen SVD VAE encodes the normalised disparity; the point-map VAE
+adds its residual offset to the posterior mean and decodes ``[point channels, mask logit]``.
+
+Batches follow :mod:`gcrafter.data.targets` (compact keys plus the :func:`make_targets` keys merged by the
+DataModule). Networks are built here from plain config dicts, so checkpoints hold no pickled modules, and
+:meth:`PointMapVAETask.export` writes ``point_map_vae/`` in the released ``save_pretrained`` layout.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Mapping
+from pathlib import Path
+
+import torch
+
+from gcrafter.data.targets import make_targets, pmap_channels
+from gcrafter.losses import VAEObjective
+from gcrafter.metrics import PointMapMetrics
+from gcrafter.models import PointMapVAE, load_svd_vae, representation_channels
+from gcrafter.models.pmap_recovery import heads_to_points
+
+from .task_base import TrainTask, describe_factory, plain
+
+__all__ = ["PMAP_VAE_DIR", "PointMapVAETask", "VAEStage1Task", "VAEStage2Task"]
+
+log = logging.getLogger(__name__)
+PMAP_VAE_DIR = "point_map_vae"
+
+
+def build_svd_vae(svd: Mapping) -> torch.nn.Module:
+    """Frozen SVD VAE from the ``svd`` config node (``dir`` = local SVD folder, or ``tiny_vae`` kwargs)."""
+    svd_dir, tiny = svd.get("dir"), svd.get("tiny_vae")
+    if svd_dir is None and tiny is None:
+        raise ValueError(
+            "svd.dir is required: pass svd.dir=/path/to/stable-video-diffusion-img2vid-xt (a local folder with "
+            "vae/) or set GCRAFTER_SVD_DIR; preset=quickstart uses a tiny random SVD VAE instead"
+        )
+    vae = load_svd_vae(svd_dir=svd_dir, tiny_config=None if svd_dir is not None else plain(tiny))
+    vae.requires_grad_(False)
+    return vae.eval()
+
+
+class PointMapVAETask(TrainTask):
+    """Shared forward, objective, validation metrics and export of both VAE stages.
+
+    :param svd: ``svd`` config node (``dir`` or ``tiny_vae``).
+    :param pmap_vae: :class:`PointMapVAE` config kwargs (``in_channels``/``out_channels`` must match
+        ``representation``).
+    :param representation: ``decoupled`` (released) or ``cuboid`` (ablation).
+    :param use_ms: multi-scale depth loss on/off (ablation).
+    :param temporal: decoder temporal layers on/off (ablation; off = purely per-frame decoder).
+    :param latent_alignment: L_identity on/off (ablation).
+    :param latent: ``mode`` (the posterior mean, as inference encodes) or ``sample`` of the point-map posterior.
+    :param gradient_checkpointing: activation checkpointing in both VAEs.
+    :param init_from: an export directory with ``point_map_vae/`` (given by train.py).
+    """
+
+    uses_identity = True  # stage 2 overrides: its encoder is frozen, so L_identity is constant
+
+    def __init__(
+        self,
+        svd: Mapping,
+        pmap_vae: Mapping,
+        optimizer: Callable,
+        scheduler: Callable | None = None,
+        representation: str = "decoupled",
+        use_ms: bool = True,
+        temporal: bool = True,
+        latent_alignment: bool = True,
+        lambda_n: float = 1.0,
+        lambda_mask: float = 1.0,
+        ms_alphas: tuple[int, ...] = (2, 4, 8, 16),
+        latent: str = "mode",
+        gradient_checkpointing: bool = False,
+        max_skipped_batches: int = 100,
+        init_from: str | None = None,
+    ):
+        super().__init__(optimizer, scheduler, max_skipped_batches)
+        if latent not in ("mode", "sample"):
+            raise ValueError(f"model.latent must be 'mode' or 'sample', got {latent!r}")
+        self.save_hyperparameters(
+            {
+                "svd": plain(svd),
+                "pmap_vae": plain(pmap_vae),
+                "representation": representation,
+                "use_ms": use_ms,
+                "temporal": temporal,
+                "latent_alignment": latent_alignment,
+                "lambda_n": lambda_n,
+                "lambda_mask": lambda_mask,
+                "ms_alphas": plain(ms_alphas),
+                "latent": latent,
+                "gradient_checkpointing": gradient_checkpointing,
+                "max_skipped_batches": max_skipped_batches,
+                "init_from": init_from,
+                "optimizer": describe_factory(optimizer),
+                "scheduler": describe_factory(scheduler),
+            }
+        )
+        self.representation = representation
+        self.temporal = bool(temporal)
+        self.latent = latent
+        self.svd_vae = build_svd_vae(svd)
+        self.pmap_vae = self.build_pmap_vae(plain(pmap_vae), init_from)
+        self.use_identity = bool(latent_alignment) and self.uses_identity
+        self.objective = VAEObjective(lambda_n, lambda_mask, use_ms, self.use_identity, tuple(ms_alphas), representation)
+        if gradient_checkpointing:
+            self.pmap_vae.enable_gradient_checkpointing()
+            self.svd_vae.enable_gradient_checkpointing()
+        self.freeze_for_stage()
+        self.val_metrics = PointMapMetrics()
+        self.latest_visuals: dict[str, torch.Tensor] = {}
+
+    # -- networks ---------------------------------------------------------------------------------------
+
+    def check_representation(self, config: Mapping, where: str) -> None:
+        """Raise if a PointMapVAE config does not fit ``self.representation``."""
+        want = representation_channels(self.representation)
+        got_in, got_out = int(config["in_channels"]), tuple(int(c) for c in config["out_channels"])
+        if got_in != want["in_channels"] or got_out != want["out_channels"]:
+            raise ValueError(
+                f"{where}: in_channels={got_in}, out_channels={list(got_out)} do not fit "
+                f"model.representation={self.representation!r} (needs in_channels={want['in_channels']}, "
+                f"out_channels={list(want['out_channels'])})"
+            )
+
+    def build_pmap_vae(self, config: dict, init_from: str | None) -> PointMapVAE:
+        """Stage 1: fresh (or continued from ``init_from``); stage 2 overrides (requires ``init_from``)."""
+        if init_from is not None:
+            vae = self.load_pmap_vae(init_from)
+        else:
+            self.check_representation(config, "pmap_vae")
+            vae = PointMapVAE(**config)
+        if not self.temporal:
+            vae.disable_temporal_layers()
+        return vae
+
+    def load_pmap_vae(self, init_from: str) -> PointMapVAE:
+        path = Path(init_from) / PMAP_VAE_DIR
+        if not (path / "config.json").is_file():
+            raise FileNotFoundError(f"init_from={init_from}: expected {path}/config.json (an export dir of a VAE run)")
+        vae = PointMapVAE.from_pretrained(path)
+        self.check_representation(vae.config, str(path / "config.json"))
+        log.info("Loaded point-map VAE from %s", path)
+        return vae
+
+    def freeze_for_stage(self) -> None:
+        """Stage 1 trains the whole point-map VAE (temporal layers frozen when ``temporal`` is off)."""
+        self.pmap_vae.requires_grad_(True)
+        if not self.temporal:
+            for _, param in self.pmap_vae.temporal_parameters():
+                param.requires_grad_(False)
+
+    def train(self, mode: bool = True):
+        super().train(mode)
+        self.svd_vae.eval()  # frozen in every stage
+        return self
+
+    # -- forward ----------------------------------------------------------------------------------------
+
+    def targets(self, batch: dict) -> dict:
+        """The batch's :func:`make_targets` keys, recomputed if its point map is another representation."""
+        if "pmap" in batch and batch["pmap"].shape[2] == pmap_channels(self.representation):
+            return batch
+        if "depth" not in batch:
+            raise KeyError("VAE batch: needs the make_targets keys (pmap, points, mask, disp, vae_input) or depth/mask/K")
+        return {**batch, **make_targets(batch, representation=self.representation)}
+
+    def forward(self, targets: dict) -> dict[str, torch.Tensor]:
+        """Encode and decode one batch. Returns ``pred_pmap [B,T,C,H,W]``, ``pred_mask [B,T,H,W]`` (logit),
+        ``z [B*T, c, h, w]`` (unscaled latent) and, with L_identity, ``svd_decoded [B,T,3,H,W]``."""
+        disp = targets["disp"]  # [B, T, H, W]
+        B, T = disp.shape[:2]
+        disp3 = disp.flatten(0, 1)[:, None].expand(-1, 3, -1, -1)  # [B*T, 3, H, W]
+        with torch.no_grad():
+            posterior = self.svd_vae.encode(disp3).latent_dist
+        x = targets["vae_input"].flatten(0, 1)  # [B*T, C+2, H, W]
+        encoder_trains = any(p.requires_grad for p in self.pmap_vae.encoder.parameters())
+        with torch.set_grad_enabled(torch.is_grad_enabled() and encoder_trains):  # stage 2: no encoder graph
+            dist = self.pmap_vae.encode(x, posterior)
+            z = dist.sample() if self.latent == "sample" and self.training else dist.mode()  # [B*T, c, h, w]
+        heads = torch.cat(self.pmap_vae.decode(z, num_frames=T), dim=1).unflatten(0, (B, T))  # [B, T, C+1, H, W]
+        out = {"heads": heads, "pred_pmap": heads[:, :, :-1], "pred_mask": heads[:, :, -1], "z": z}
+        if self.use_identity:
+            out["svd_decoded"] = self.svd_vae.decode(z, num_frames=T).sample.unflatten(0, (B, T))  # [B, T, 3, H, W]
+        return out
+
+    def step(self, batch: dict, prefix: str) -> tuple[torch.Tensor, dict, dict]:
+        targets = self.targets(batch)
+        out = self(targets)
+        loss, metrics = self.objective(out["pred_pmap"], out["pred_mask"], targets, out.get("svd_decoded"), prefix)
+        return loss, metrics, {**out, "targets": targets}
+
+    # -- Lightning hooks --------------------------------------------------------------------------------
+
+    def training_step(self, batch: dict, batch_idx: int):
+        loss, metrics, _ = self.step(batch, "train")
+        batch_size = int(batch["rgb"].shape[0]) if "rgb" in batch else None
+        self.log_dict({k: v for k, v in metrics.items() if k != "train/loss"}, on_step=True, batch_size=batch_size)
+        self.log("train/loss", metrics["train/loss"], on_step=True, prog_bar=True, batch_size=batch_size)
+        return self.guard_loss(loss)
+
+    def validation_step(self, batch: dict, batch_idx: int) -> None:
+        loss, metrics, out = self.step(batch, "val")
+        targets = out["targets"]
+        B = int(targets["mask"].shape[0])
+        self.log_dict(metrics, on_epoch=True, batch_size=B, sync_dist=True)
+        points, pred_mask = heads_to_points(out["heads"], self.representation)  # [B, T, H, W, 3], [B, T, H, W]
+        self.val_metrics.update(points.float(), targets["points"].float(), targets["mask"])
+        if batch_idx == 0:
+            self.latest_visuals = {
+                "rgb": ((targets["video"][0].float() + 1.0) / 2.0).clamp(0, 1).cpu(),  # [T, 3, H, W]
+                "gt_points": targets["points"][0].float().cpu(),  # [T, H, W, 3]
+                "gt_mask": targets["mask"][0].cpu(),  # [T, H, W]
+                "pred_points": points[0].float().cpu(),  # [T, H, W, 3]
+                "pred_mask": pred_mask[0].cpu(),  # [T, H, W]
+            }
+
+    def on_validation_epoch_end(self) -> None:
+        results = self.val_metrics.compute()
+        self.log_dict({f"val/{k}": v.float() for k, v in results.items() if k in PointMapMetrics.keys})
+        self.val_metrics.reset()
+
+    # -- export -----------------------------------------------------------------------------------------
+
+    def export(self, out_dir: str | Path) -> Path:
+        """Write ``out_dir/point_map_vae/`` (config.json + safetensors, released layout); returns that path."""
+        path = Path(out_dir) / PMAP_VAE_DIR
+        self.pmap_vae.save_pretrained(path)
+        return path
+
+    def trainable_parameters(self) -> list[torch.nn.Parameter]:
+        return [p for p in self.pmap_vae.parameters() if p.requires_grad]
+
+
+class VAEStage1Task(PointMapVAETask):
+    """Stage 1: residual encoder + decoder from scratch on RGB-D images (``T = 1``), all VAE losses."""
+
+
+class VAEStage2Task(PointMapVAETask):
+    """Stage 2: the decoder's temporal layers only, on clips; loads stage 1 from ``init_from``.
+
+    The residual encoder is frozen, so z_pmap and hence L_identity do not depend on any trained parameter:
+    the term is skipped.
+    """
+
+    uses_identity = False
+
+    def build_pmap_vae(self, config: dict, init_from: str | None) -> PointMapVAE:
+        if init_from is None:
+            raise ValueError(
+                "VAE stage 2 needs init_from: a vae_stage1 run directory or an export directory with point_map_vae/ "
+                "(init_from=auto finds the newest finished vae_stage1 run of the same preset)"
+            )
+        if not self.temporal:
+            raise ValueError("model.temporal=false: stage 2 trains only the decoder's temporal layers, so there is nothing to train")
+        vae = self.load_pmap_vae(init_from)
+        if not vae.temporal_layers_enabled():
+            raise ValueError(
+                f"init_from={init_from}: this point-map VAE was trained with temporal=false (no temporal layers); "
+                "stage 2 trains only the temporal layers"
+            )
+        return vae
+
+    def freeze_for_stage(self) -> None:
+        self.pmap_vae.requires_grad_(False)
+        for _, param in self.pmap_vae.temporal_parameters():
+            param.requires_grad_(True)

@@ -1,0 +1,78 @@
+"""``python -m data_prep build`` on the tiny raw trees of 3DKenBurns, DynamicReplica, GTA-SfM, Hypersim, IRS,
+MatrixCity and MidAir: manifest counts, and the decoded depth / intrinsics of every stored frame against the
+analytic scene after cover-resize + centre crop."""
+
+from __future__ import annotations
+
+import json
+import math
+import tarfile
+from collections import defaultdict
+
+import numpy as np
+import pytest
+
+from data_prep.__main__ import main
+from gcrafter.data.codec import decode_depth, decode_depth_png, decode_meta, decode_rgb_jpeg
+from gcrafter.data.resample import nearest_indices
+from gcrafter.geometry import cover_crop_params
+from tests.readers_a_fixtures import WRITERS
+
+H, W, CLIP = 32, 64, 2
+
+
+def read_samples(tar_path) -> dict[str, dict[str, bytes]]:
+    """``{__key__: {member suffix: bytes}}`` of one shard."""
+    samples: dict[str, dict[str, bytes]] = defaultdict(dict)
+    with tarfile.open(tar_path) as tf:
+        for m in tf.getmembers():
+            key, _, suffix = m.name.partition(".")
+            samples[key][suffix] = tf.extractfile(m).read()
+    return samples
+
+
+@pytest.mark.parametrize("name", sorted(WRITERS))
+def test_build_shards_match_analytic_scene(name, tmp_path):
+    tree = WRITERS[name](tmp_path / "raw")
+    out = tmp_path / "shards"
+    rc = main(["build", name, "--root", str(tree.root), "--out", str(out), "--height", str(H), "--width", str(W),
+               "--clip-len", str(CLIP), "--no-progress"])
+    assert rc == 0
+    manifest = json.loads((out / name / "manifest.json").read_text())
+    frames = sum(len(ids) for ids in tree.sequences.values())
+    step = CLIP if tree.video else 1
+    samples = sum(math.ceil(len(ids) / step) for ids in tree.sequences.values())
+    assert manifest["video"] == tree.video
+    assert manifest["totals"]["frames"] == frames
+    assert manifest["totals"]["samples"] == samples
+    assert manifest["splits"]["train"]["skipped"]["total"] == 0
+
+    seen = 0
+    for tar in sorted((out / name).glob("train-*.tar")):
+        for key, members in read_samples(tar).items():
+            meta = decode_meta(members["meta.json"], key)
+            seq, start = meta["sequence"], int(key.rsplit("/", 1)[1])
+            assert key == f"{seq}/{start:06d}"
+            ids = tree.sequences[seq]
+            assert meta["frame_ids"] == ids[start : start + step]
+            assert (meta["height"], meta["width"]) == (H, W)
+            dmin, dmax = meta["depth_range"]
+            for t, fid in enumerate(meta["frame_ids"]):
+                exp = tree.frames[(seq, fid)]
+                h, w = exp.z.shape
+                crop = cover_crop_params(h, w, H, W)
+                sx, sy = crop.scale_x, crop.scale_y
+                fx, fy, cx, cy = exp.K
+                K_out = [fx * sx, fy * sy, (cx + 0.5) * sx - 0.5 - crop.x0, (cy + 0.5) * sy - 0.5 - crop.y0]
+                np.testing.assert_allclose(meta["K"][t], K_out, rtol=1e-9, err_msg=f"{key}@{fid} K")
+                rows, cols = nearest_indices(crop)
+                z_exp = exp.z[np.ix_(rows, cols)]  # the analytic depth of the source pixel each output pixel took
+                valid_exp = exp.valid[np.ix_(rows, cols)]
+                depth = decode_depth(decode_depth_png(members[f"{t:03d}.depth.png"]), dmin, dmax)
+                assert depth.shape == (H, W)
+                np.testing.assert_array_equal(depth > 0, valid_exp, err_msg=f"{key}@{fid} valid")
+                np.testing.assert_allclose(depth[valid_exp], z_exp[valid_exp], rtol=tree.depth_rtol + 3e-4,
+                                           err_msg=f"{key}@{fid} depth")
+                assert decode_rgb_jpeg(members[f"{t:03d}.rgb.jpg"]).shape == (H, W, 3)
+                seen += 1
+    assert seen == frames

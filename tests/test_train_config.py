@@ -1,0 +1,64 @@
+"""train.py composes: every experiment with both presets; bad configs fail naming the key."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_dir
+from hydra.core.global_hydra import GlobalHydra
+from omegaconf import OmegaConf
+
+from gcrafter.config_checks import ConfigError, validate_config
+
+ROOT = Path(__file__).resolve().parents[1]
+CONF = ROOT / "conf"
+EXPERIMENTS = sorted(p.stem for p in (CONF / "experiment").glob("*.yaml"))
+
+
+def compose_train(overrides: list[str]):
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        return compose(config_name="train", overrides=overrides, return_hydra_config=True)
+
+
+def test_four_stage_experiments_exist():
+    assert {"vae_stage1", "vae_stage2", "unet_stage1", "unet_stage2"} <= set(EXPERIMENTS)
+
+
+@pytest.mark.parametrize("preset", ["full", "quickstart"])
+@pytest.mark.parametrize("experiment", EXPERIMENTS)
+def test_experiment_composes(experiment, preset, tmp_path):
+    cfg = compose_train([f"+experiment={experiment}", f"preset={preset}", f"paths.root_dir={tmp_path}"])
+    assert cfg.stage.name == experiment
+    assert cfg.preset_name == preset
+    assert "_target_" in cfg.model and "_target_" in cfg.data and "_target_" in cfg.trainer
+    validate_config(cfg)
+    # the run directory is unique per launch (microseconds) and sits under the stage's folder
+    assert "%f" in OmegaConf.to_container(cfg.hydra.run, resolve=False)["dir"]
+    if preset == "quickstart":
+        assert cfg.trainer.accelerator == "cpu"
+        assert cfg.trainer.max_steps == cfg.stage.quickstart.max_steps
+
+
+def test_no_experiment_is_a_clear_error(tmp_path):
+    cfg = compose_train([f"paths.root_dir={tmp_path}"])
+    with pytest.raises(ConfigError, match=r"\+experiment="):
+        validate_config(cfg)
+
+
+def test_bad_frames_name_the_key(tmp_path):
+    cfg = compose_train(["+experiment=vae_stage2", "stage.frames=[4,2]", f"paths.root_dir={tmp_path}"])
+    with pytest.raises(ConfigError, match="stage.frames"):
+        validate_config(cfg)
+
+
+def test_cli_without_experiment_fails_cleanly(tmp_path):
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "train.py"), f"paths.root_dir={tmp_path}"],
+        capture_output=True, text=True, cwd=tmp_path, timeout=120,
+    )
+    assert proc.returncode != 0
+    assert "+experiment=" in proc.stderr + proc.stdout

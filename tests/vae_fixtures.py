@@ -1,0 +1,167 @@
+"""Test helpers of the VAE area: tiny configs, hand-made batches in the batch contract, a tiny DataModule."""
+
+from __future__ import annotations
+
+import math
+
+import lightning as L
+import torch
+from torch.utils.data import DataLoader, Dataset
+
+from gcrafter.data.targets import make_targets
+
+TINY_PMAP_VAE = {
+    "in_channels": 4,
+    "latent_channels": 4,
+    "enc_down_block_types": ["DownEncoderBlock2D", "DownEncoderBlock2D"],
+    "enc_block_out_channels": [32, 64],
+    "enc_layers_per_block": 1,
+    "dec_block_out_channels": [64, 64],
+    "dec_layers_per_block": 1,
+    "out_channels": [1, 1, 1],
+    "mid_block_add_attention": True,
+    "offset_scale_factor": 0.1,
+}
+TINY_SVD = {
+    "dir": None,
+    "tiny_vae": {
+        "block_out_channels": [32, 64],
+        "in_channels": 3,
+        "out_channels": 3,
+        "down_block_types": ["DownEncoderBlock2D", "DownEncoderBlock2D"],
+        "latent_channels": 4,
+        "layers_per_block": 1,
+    },
+}
+
+
+def compact_batch(B: int = 2, T: int = 1, H: int = 32, W: int = 64, seed: int = 0) -> dict:
+    """A compact batch (rgb, depth, mask, K, key): a tilted plane with a box in front, sky on top."""
+    g = torch.Generator().manual_seed(seed)
+    v, u = torch.meshgrid(torch.arange(H, dtype=torch.float32), torch.arange(W, dtype=torch.float32), indexing="ij")
+    depth, mask, rgb, K = [], [], [], []
+    for _ in range(B):
+        f = W / (2 * math.tan(math.radians(float(torch.empty(1).uniform_(40, 80, generator=g)) / 2)))
+        clip_d, clip_m, clip_rgb = [], [], []
+        for t in range(T):
+            shift = t * 0.5
+            ground = 1.0 + 3.0 * (1.0 - v / H) + 0.1 * torch.sin((u + shift) / 5)  # [H, W]
+            box = ((u - W / 2 - shift).abs() < W / 6) & ((v - H / 2).abs() < H / 5)
+            d = torch.where(box, torch.full_like(ground, 0.8), ground)
+            m = v > H * 0.2  # sky above
+            clip_d.append(torch.where(m, d, torch.zeros_like(d)))
+            clip_m.append(m)
+            clip_rgb.append((torch.stack([d, 1 / d, box.float()]) * 60).clamp(0, 255).to(torch.uint8))
+        d = torch.stack(clip_d)
+        m = torch.stack(clip_m)
+        scale = d[m].mean()
+        depth.append((d / scale).half())
+        mask.append(m)
+        rgb.append(torch.stack(clip_rgb))
+        K.append(torch.tensor([[f, f, (W - 1) / 2, (H - 1) / 2]] * T))
+    return {
+        "rgb": torch.stack(rgb),  # [B, T, 3, H, W]
+        "depth": torch.stack(depth),  # [B, T, H, W]
+        "mask": torch.stack(mask),  # [B, T, H, W]
+        "K": torch.stack(K).float(),  # [B, T, 4]
+        "key": [f"test/seq{b}/000000" for b in range(B)],
+    }
+
+
+def full_batch(representation: str = "decoupled", **kwargs) -> dict:
+    """``compact_batch`` with the make_targets keys merged (what training_step receives)."""
+    batch = compact_batch(**kwargs)
+    return {**batch, **make_targets(batch, representation=representation)}
+
+
+class _Clips(Dataset):
+    def __init__(self, n: int, T: int, H: int, W: int):
+        self.n, self.T, self.H, self.W = n, T, H, W
+
+    def __len__(self) -> int:
+        return self.n
+
+    def __getitem__(self, i: int) -> dict:
+        b = compact_batch(1, self.T, self.H, self.W, seed=i)
+        return {k: (v[0] if torch.is_tensor(v) else v[0]) for k, v in b.items()}
+
+
+class TinyVAEDataModule(L.LightningDataModule):
+    """Hand-made clips in the batch contract; ``on_after_batch_transfer`` merges make_targets (as the real one)."""
+
+    def __init__(self, batch_size: int = 2, frames: int = 1, height: int = 32, width: int = 64, n: int = 8,
+                 representation: str = "decoupled"):
+        super().__init__()
+        self.ds = _Clips(n, frames, height, width)
+        self.batch_size = batch_size
+        self.representation = representation
+
+    def train_dataloader(self) -> DataLoader:
+        return DataLoader(self.ds, batch_size=self.batch_size)
+
+    def val_dataloader(self) -> DataLoader:
+        return DataLoader(self.ds, batch_size=self.batch_size)
+
+    def on_after_batch_transfer(self, batch: dict, dataloader_idx: int) -> dict:
+        return {**batch, **make_targets(batch, representation=self.representation)}
+
+
+# -- the released state-dict layout, written out from the reference description (independent of our code) --
+
+RELEASED_CONFIG_KEYS = {
+    "in_channels", "latent_channels", "enc_down_block_types", "enc_block_out_channels", "enc_layers_per_block",
+    "dec_block_out_channels", "dec_layers_per_block", "out_channels", "mid_block_add_attention", "offset_scale_factor",
+}
+
+
+def _wb(prefix: str, *names: str) -> list[str]:
+    return [f"{prefix}.{n}.{p}" for n in names for p in ("weight", "bias")]
+
+
+def _resnet2d(prefix: str, shortcut: bool) -> list[str]:
+    return _wb(prefix, "norm1", "conv1", "norm2", "conv2") + (_wb(prefix, "conv_shortcut") if shortcut else [])
+
+
+def _st_resblock(prefix: str, shortcut: bool) -> list[str]:
+    return (
+        _resnet2d(f"{prefix}.spatial_res_block", shortcut)
+        + _wb(f"{prefix}.temporal_res_block", "norm1", "conv1", "norm2", "conv2")
+        + [f"{prefix}.time_mixer.mix_factor"]
+    )
+
+
+def _attention(prefix: str) -> list[str]:
+    return _wb(prefix, "group_norm", "to_q", "to_k", "to_v", "to_out.0")
+
+
+def released_state_dict_keys(cfg: dict) -> set[str]:
+    """Expected state-dict keys of a point-map VAE config, from official_release.md section 2."""
+    keys = _wb("encoder", "conv_in", "conv_norm_out", "conv_out")
+    enc = list(cfg["enc_block_out_channels"])
+    prev = enc[0]
+    for i, ch in enumerate(enc):
+        for j in range(cfg["enc_layers_per_block"]):
+            keys += _resnet2d(f"encoder.down_blocks.{i}.resnets.{j}", shortcut=(j == 0 and prev != ch))
+        if i < len(enc) - 1:
+            keys += _wb(f"encoder.down_blocks.{i}.downsamplers.0", "conv")
+        prev = ch
+    keys += _attention("encoder.mid_block.attentions.0")
+    keys += _resnet2d("encoder.mid_block.resnets.0", False) + _resnet2d("encoder.mid_block.resnets.1", False)
+    dec = list(cfg["dec_block_out_channels"])
+    keys += _wb("decoder", "conv_in")
+    keys += _attention("decoder.mid_block.attentions.0")
+    for j in range(cfg["dec_layers_per_block"]):
+        keys += _st_resblock(f"decoder.mid_block.resnets.{j}", False)
+    rev = dec[::-1]
+    prev = rev[0]
+    for i, ch in enumerate(rev):
+        for j in range(cfg["dec_layers_per_block"] + 1):
+            keys += _st_resblock(f"decoder.up_blocks.{i}.resnets.{j}", shortcut=(j == 0 and prev != ch))
+        if i < len(rev) - 1:
+            keys += _wb(f"decoder.up_blocks.{i}.upsamplers.0", "conv")
+        prev = ch
+    for k in range(len(cfg.get("out_channels", (1, 1, 1)))):
+        keys += _wb(f"decoder.out_blocks.{k}", "0", "2", "5")
+        keys += _st_resblock(f"decoder.out_blocks.{k}.3", False)
+        keys += _wb(f"decoder.time_conv_outs.{k}", "")
+    return {k.replace("..", ".") for k in keys}
