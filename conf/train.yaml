@@ -5,6 +5,7 @@ defaults:
   - paths: default
   - svd: full
   - pmap_vae: released
+  - unet: depthcrafter      # UNet stages: starting UNet and default online prior (quickstart: tiny)
   - data: mix
   - model: null
   - trainer: default

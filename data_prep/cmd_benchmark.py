@@ -1,7 +1,8 @@
-"""``python -m data_prep benchmark NAME --root RAW --out BENCH``: benchmark GT in the released layout.
+"""Build benchmark ground truth (GC's evaluation layout) for one of the seven benchmarks.
 
-Writes ``BENCH/NAME/filename_list.txt``, ``BENCH/NAME/<seq>/<st>_<ed>_{rgb.mp4,data.hdf5}`` and
-``BENCH/NAME/benchmark.json`` (build options, clip count, failed clips). See docs/evaluation.md.
+``python -m data_prep benchmark NAME --root RAW --out BENCH`` writes ``BENCH/NAME/filename_list.txt``,
+``BENCH/NAME/<seq>/<st>_<ed>_{rgb.mp4,data.hdf5}`` and ``BENCH/NAME/benchmark.json`` (build options, clip
+count, failed clips). Layouts and choices: docs/evaluation.md.
 """
 
 from __future__ import annotations
@@ -13,7 +14,6 @@ from data_prep.benchmarks import NAMES, get_builder
 from data_prep.benchmarks.writer import build_benchmark
 from data_prep.readers.base import LayoutError
 
-HELP = "build benchmark ground truth (GeometryCrafter's evaluation layout)"
 log = logging.getLogger("data_prep.benchmark")
 
 

@@ -252,3 +252,24 @@ def test_end_to_end_benchmark_then_evaluate(tmp_path):
     report = evaluate_benchmark(bench / "monkaa", pred, ProtocolConfig.for_dataset("monkaa"), progress=False)
     assert report["summary"]["point"]["rel_p"] < 2e-3 and report["summary"]["point"]["delta_p"] == 1.0
     assert report["summary"]["depth"]["delta_d"] == 1.0
+
+
+def test_packing_sparse_gt_is_exact(seeded):
+    from gcrafter.eval.protocol import pack_valid
+    from gcrafter.metrics.functional import affine_depth_errors, point_map_errors
+
+    gt = torch.rand(3, 20, 30, 3, generator=seeded) + torch.tensor([0.0, 0.0, 1.0])
+    pred = gt * (1 + 0.3 * torch.rand(3, 20, 30, 1, generator=seeded))
+    mask = torch.rand(3, 20, 30, generator=seeded) < 0.1
+    mask[2] = False  # a frame without valid pixels
+    m2, g2, p2 = pack_valid(mask, gt, pred)
+    assert m2.shape[1] == 1 and m2.shape[2] == int(mask.flatten(1).sum(1).max()) and p2.shape[-1] == 3
+    full, packed = point_map_errors(pred, gt, mask, True), point_map_errors(p2, g2, m2, True)
+    for k in ("rel_p", "delta_p", "rel_d", "delta_d", "valid", "scale_p"):
+        torch.testing.assert_close(packed[k], full[k], rtol=1e-9, atol=1e-12)
+    a = affine_depth_errors(pred[..., 2], gt[..., 2], mask, 10.0, "depth", True)
+    b = affine_depth_errors(p2[..., 2], g2[..., 2], m2, 10.0, "depth", True)
+    torch.testing.assert_close(b["rel_d"], a["rel_d"], rtol=1e-9, atol=1e-12)
+    torch.testing.assert_close(pack_valid(mask, gt[..., 2])[1], g2[..., 2])  # [T, H, W] inputs too
+    dense = torch.ones(3, 20, 30, dtype=torch.bool)
+    assert pack_valid(dense, gt)[1] is gt  # nothing to gain: unchanged

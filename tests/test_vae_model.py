@@ -157,7 +157,10 @@ def test_gradient_checkpointing_gives_the_same_gradients():
     def grads():
         model.zero_grad()
         torch.cat(model(x, post, num_frames=2), 1).square().mean().backward()
-        return [p.grad.clone() for p in model.parameters()]
+        unused = [n for n, p in model.named_parameters() if p.grad is None]
+        # diffusers' MidBlockTemporalDecoder uses its attention only from the second layer on
+        assert all(n.startswith("decoder.mid_block.attentions.") for n in unused)
+        return [p.grad.clone() for p in model.parameters() if p.grad is not None]
 
     ref = grads()
     model.enable_gradient_checkpointing()

@@ -69,9 +69,14 @@ def compact_batch(B: int = 2, T: int = 1, H: int = 32, W: int = 64, seed: int = 
 
 
 def full_batch(representation: str = "decoupled", **kwargs) -> dict:
-    """``compact_batch`` with the make_targets keys merged (what training_step receives)."""
+    """``make_targets`` of a ``compact_batch``: the targets dict (video, points, mask, pmap, disp, vae_input)."""
+    return make_targets(compact_batch(**kwargs), representation=representation)
+
+
+def train_batch(representation: str = "decoupled", **kwargs) -> dict:
+    """What training_step receives: the compact batch plus ``batch["targets"]`` (as ShardDataModule adds it)."""
     batch = compact_batch(**kwargs)
-    return {**batch, **make_targets(batch, representation=representation)}
+    return {**batch, "targets": make_targets(batch, representation=representation)}
 
 
 class _Clips(Dataset):
@@ -87,7 +92,7 @@ class _Clips(Dataset):
 
 
 class TinyVAEDataModule(L.LightningDataModule):
-    """Hand-made clips in the batch contract; ``on_after_batch_transfer`` merges make_targets (as the real one)."""
+    """Hand-made clips in the batch contract; ``on_after_batch_transfer`` adds ``batch["targets"]`` (as the real one)."""
 
     def __init__(self, batch_size: int = 2, frames: int = 1, height: int = 32, width: int = 64, n: int = 8,
                  representation: str = "decoupled"):
@@ -103,7 +108,7 @@ class TinyVAEDataModule(L.LightningDataModule):
         return DataLoader(self.ds, batch_size=self.batch_size)
 
     def on_after_batch_transfer(self, batch: dict, dataloader_idx: int) -> dict:
-        return {**batch, **make_targets(batch, representation=self.representation)}
+        return {**batch, "targets": make_targets(batch, representation=self.representation)}
 
 
 # -- the released state-dict layout, written out from the reference description (independent of our code) --

@@ -4,6 +4,7 @@
 defaults:
   - override /svd: tiny
   - override /pmap_vae: tiny
+  - override /unet: tiny
   - override /data: synthetic
   - override /trainer: quickstart
 preset_name: quickstart

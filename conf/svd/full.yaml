@@ -2,3 +2,4 @@
 # Set svd.dir=/path/to/stable-video-diffusion-img2vid-xt or the GCRAFTER_SVD_DIR environment variable.
 dir: ${oc.env:GCRAFTER_SVD_DIR,null}
 tiny_vae: null
+tiny_image_encoder: null        # the UNet stages use svd.dir's image_encoder/ and feature_extractor/

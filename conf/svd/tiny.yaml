@@ -7,3 +7,12 @@ tiny_vae:
   down_block_types: [DownEncoderBlock2D, DownEncoderBlock2D]
   latent_channels: 4
   layers_per_block: 1
+# Tiny random CLIP vision tower (per-frame image embeddings of the UNet stages); 224 px input, 32-d embeddings.
+tiny_image_encoder:
+  hidden_size: 32
+  intermediate_size: 37
+  projection_dim: 32
+  num_hidden_layers: 2
+  num_attention_heads: 4
+  image_size: 224
+  patch_size: 32

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import h5py
 import numpy as np
+import torch
 from tqdm import tqdm
 
 from .common import BenchmarkBuilder, Clip, GTFrame, center_crop_box, frame_points
@@ -79,6 +80,11 @@ class VideoWriter:
             self._writer = None
 
 
+def _to_float16(x: np.ndarray) -> np.ndarray:
+    """float32 -> float16 through torch: bit-identical to numpy's ``astype`` (round to nearest even), ~20x faster."""
+    return torch.from_numpy(x).to(torch.float16).numpy()
+
+
 def _partial(path: Path) -> Path:
     return path.with_name("." + path.stem + ".partial" + path.suffix)
 
@@ -109,7 +115,7 @@ def write_clip(builder: BenchmarkBuilder, clip: Clip, out_dir: Path, progress: b
                 points = frame_points(frame)  # [H, W, 3] float32, before the crop (released order)
                 h5["disparity"][t] = frame.disparity[rows, cols].astype(np.float16)
                 h5["valid_mask"][t] = frame.valid[rows, cols].astype(np.bool_)
-                h5["point_map"][t] = points[rows, cols].astype(np.float16)
+                h5["point_map"][t] = _to_float16(points[rows, cols])
                 writer.append(np.ascontiguousarray(frame.rgb[rows, cols]))
         writer.close()
         os.replace(tmp_video, video_path)
@@ -150,9 +156,10 @@ def build_benchmark(
         desc = f"{builder.name} {clip.seq} ({i + 1}/{len(clips)})"
         try:
             write_clip(builder, clip, out_dir, progress=progress, desc=desc)
-        except (OSError, ValueError, KeyError) as e:  # CorruptFrame and LayoutError are among these
-            log.error("%s: skipped clip %s: %s", builder.name, clip.video, e)
-            report.failed[clip.video] = str(e)
+        except Exception as e:  # a bad clip never stops the build; it is logged and recorded
+            reason = str(e) if isinstance(e, (OSError, ValueError)) else f"{type(e).__name__}: {e}"
+            log.error("%s: skipped clip %s: %s", builder.name, clip.video, reason)
+            report.failed[clip.video] = reason
             continue
         report.written.append(f"{clip.video} {clip.data}")
     _write_text(out_dir / "filename_list.txt", "".join(line + "\n" for line in report.written))

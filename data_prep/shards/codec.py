@@ -1,7 +1,7 @@
 """The shard schema v1 codec used by the writers; the implementation lives in :mod:`gcrafter.data.codec`
 (one codec for writing and reading)."""
 
-from gcrafter.data.codec import (  # noqa: F401
+from gcrafter.data.codec import (
     JPEG_QUALITY,
     MAX_CODE,
     META_KEYS,
@@ -22,4 +22,9 @@ from gcrafter.data.codec import (  # noqa: F401
     member,
     validate_meta,
 )
-from gcrafter.data.codec import __all__  # noqa: F401
+
+__all__ = [
+    "JPEG_QUALITY", "MAX_CODE", "META_KEYS", "PNG_COMPRESSION", "SCHEMA_VERSION", "CorruptMember", "clip_key",
+    "decode_depth", "decode_depth_png", "decode_meta", "decode_rgb_jpeg", "depth_lut", "depth_range",
+    "encode_depth", "encode_depth_png", "encode_meta", "encode_rgb_jpeg", "member", "validate_meta",
+]

@@ -1,7 +1,7 @@
 """``gcrafter-evaluate``: score predictions on a benchmark folder, or tabulate reports.
 
     gcrafter-evaluate --gt BENCH/NAME --pred PRED/NAME [--out report.json] [--dataset NAME] [--method M]
-                      [--use-weight | --no-use-weight] [--max-depth D] [--no-progress]
+                      [--use-weight | --no-use-weight] [--max-depth D] [--device auto] [--no-progress]
     gcrafter-evaluate --table R1.json R2.json ... [--kind point|point_depth|depth|all] [--out table.md]
 
 Exit status: 0 when every clip was scored, 1 when some prediction or GT file was missing or malformed
@@ -14,6 +14,8 @@ import argparse
 import json
 import sys
 from pathlib import Path
+
+import torch
 
 from gcrafter.eval.gt import GTError
 from gcrafter.eval.protocol import MAX_DEPTH, ProtocolConfig, evaluate_benchmark
@@ -34,6 +36,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--use-weight", action=argparse.BooleanOptionalAction, default=None,
                    help="1/z-weighted alignment (default: on for sintel, kitti, monkaa)")
     p.add_argument("--max-depth", type=float, default=None, help="depth cap of the affine protocol (default per dataset)")
+    p.add_argument("--device", default="auto", help="torch device for the metrics: auto (cuda if available), cpu, cuda:0, ...")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--table", nargs="+", metavar="REPORT", help="tabulate these reports instead of evaluating")
     p.add_argument("--kind", choices=(*TABLES, "all"), default="all", help="which table(s) --table prints")
@@ -75,7 +78,9 @@ def run_evaluate(args: argparse.Namespace) -> int:
     gt = Path(args.gt)
     try:
         cfg = ProtocolConfig.for_dataset(_dataset_name(gt, args.dataset), args.use_weight, args.max_depth)
-        report = evaluate_benchmark(gt, args.pred, cfg, method=args.method, progress=not args.no_progress)
+        device = ("cuda" if torch.cuda.is_available() else "cpu") if args.device == "auto" else args.device
+        report = evaluate_benchmark(gt, args.pred, cfg, method=args.method, progress=not args.no_progress,
+                                    device=device)
     except (GTError, ValueError) as e:
         print(f"gcrafter-evaluate: {e}", file=sys.stderr)
         return 2

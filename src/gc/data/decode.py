@@ -1,10 +1,13 @@
-"""Decode the chosen frames of one shard sample into compact tensors (the per-clip part of the batch contract).
+"""Decode the chosen frames of shard samples straight into batch tensors (the batch contract).
 
-Only the frames of the chosen window are decoded (the sample's other members stay bytes). RGB JPEGs are
+Only the frames of the chosen window are decoded (a sample's other members stay bytes). RGB JPEGs are
 decoded with OpenCV, depth PNGs as uint16 codes; codes and masks are resampled by nearest neighbour (never
-blending valid with invalid) and turned into depth through a per-clip lookup table; the clip is divided by
-its shared scale (:func:`gcrafter.geometry.clip_scale`: mean valid z = 1). Priors, when present, are
-decoded the same way and divided by the same factor.
+blending valid with invalid) and turned into depth through a per-clip lookup table; each clip is divided
+by its shared scale, the mean valid z over its frames (the rule of :func:`gcrafter.geometry.clip_scale`).
+Priors, when present, are decoded the same way and divided by the same factor.
+
+Batch tensors are allocated once per batch (in shared memory inside a DataLoader worker, so handing the
+batch to the main process copies nothing) and filled clip by clip: no per-clip stacking copies.
 """
 
 from __future__ import annotations
@@ -12,14 +15,15 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from gcrafter.geometry import CoverCrop, clip_scale
+from gcrafter.geometry import CoverCrop
 
 from .codec import CorruptMember, decode_depth_png, decode_meta, decode_rgb_jpeg, depth_lut, member
 from .resample import crop_intrinsics_np, is_identity, nearest_indices, resample_rgb, zoom_crop
 
-__all__ = ["FLOAT16_MAX", "clip_start", "decode_window", "has_priors", "sample_meta"]
+__all__ = ["FLOAT16_MAX", "BatchBuffer", "clip_start", "decode_into", "decode_window", "has_priors", "sample_meta"]
 
 FLOAT16_MAX = 65000.0  # normalised depth is clamped below float16's largest finite value (65504)
+MIN_SCALE = 1e-3  # clip_scale's lower clamp
 
 
 def sample_meta(sample: dict) -> dict:
@@ -47,6 +51,14 @@ def has_priors(sample: dict, positions: list[int]) -> bool:
     return "prior" in sample_meta(sample) and all(member(p, "prior.png") in sample for p in positions)
 
 
+def _lut(sample: dict, which: str, depth_range) -> np.ndarray:
+    """The sample's code -> depth table (cached in the sample: image mode decodes several frames of a clip)."""
+    cache = sample.setdefault("_lut", {})
+    if which not in cache:
+        cache[which] = depth_lut(*depth_range)
+    return cache[which]
+
+
 def _member(sample: dict, name: str) -> bytes:
     try:
         return sample[name]
@@ -68,55 +80,91 @@ def _zoom_nf(nf: np.ndarray, crop: CoverCrop) -> np.ndarray:
     return nf * np.array([sx, sy])
 
 
-def decode_window(
-    sample: dict,
-    positions: list[int],
-    out_size: tuple[int, int] | None = None,
-    zoom: float = 1.0,
-    priors: bool = False,
-) -> dict:
-    """Frames ``positions`` of a raw sample -> one clip of the batch contract (no batch dim).
+class BatchBuffer:
+    """Preallocated tensors of one batch: ``B`` clips of ``T`` frames at ``h x w``.
 
-    ``out_size = (h, w)`` cover-resizes the stored frames (``None`` keeps them); ``zoom >= 1`` magnifies before
-    the centre crop (random-resize augmentation). Returns ``rgb`` uint8 ``[T, 3, h, w]``, ``depth`` float16
-    ``[T, h, w]`` (mean valid z = 1), ``mask`` bool ``[T, h, w]``, ``K`` float32 ``[T, 4]``, ``key`` str, and
-    with ``priors`` also ``prior_depth`` float16, ``prior_mask`` bool, ``prior_nf`` float32 ``[T, 2]``.
-    Raises :class:`CorruptMember` (or another decode error) for a broken sample.
+    ``rgb`` is stored channels-last ``[B, T, h, w, 3]`` (what OpenCV decodes) and exposed by :meth:`batch`
+    as a ``[B, T, 3, h, w]`` view. ``shared=True`` allocates in shared memory (inside DataLoader workers).
+    """
+
+    def __init__(self, B: int, T: int, h: int, w: int, priors: bool = False, shared: bool = False) -> None:
+        def alloc(shape, dtype):
+            t = torch.empty(shape, dtype=dtype)
+            return t.share_memory_() if shared else t
+
+        self.B, self.T = B, T
+        self.t = {"rgb": alloc((B, T, h, w, 3), torch.uint8), "depth": alloc((B, T, h, w), torch.float16),
+                  "mask": alloc((B, T, h, w), torch.bool), "K": alloc((B, T, 4), torch.float32)}
+        if priors:
+            self.t.update(prior_depth=alloc((B, T, h, w), torch.float16), prior_mask=alloc((B, T, h, w), torch.bool),
+                          prior_nf=alloc((B, T, 2), torch.float32))
+        self.np = {k: v.numpy() for k, v in self.t.items()}
+        self.keys: list[str] = [""] * B
+        self.size = (h, w)
+        self.priors = priors
+
+    def batch(self) -> dict:
+        """The batch contract: ``rgb [B, T, 3, h, w]`` uint8 (channels-last view) and the other tensors."""
+        out = {k: v for k, v in self.t.items() if k != "rgb"}
+        out["rgb"] = self.t["rgb"].permute(0, 1, 4, 2, 3)  # [B, T, 3, h, w]
+        out["key"] = list(self.keys)
+        return out
+
+
+def _depth_into(codes: np.ndarray, lut: np.ndarray, out: torch.Tensor, scale: float | None) -> float:
+    """Write ``lut[codes] / scale`` (float16) into ``out [T, h, w]``; ``scale=None`` uses the mean valid depth."""
+    depth = np.take(lut, codes)  # [T, h, w] float32, 0 where invalid
+    if scale is None:
+        count = int(np.count_nonzero(codes))
+        scale = max(float(depth.sum()) / count, MIN_SCALE) if count else 1.0
+    if codes.size and lut[codes.max()] > FLOAT16_MAX * scale:  # rare: keep float16 finite
+        np.minimum(depth, FLOAT16_MAX * scale, out=depth)
+    np.multiply(depth, np.float32(1.0 / scale), out=depth)  # numpy in place: one fast pass
+    out.copy_(torch.from_numpy(depth))  # float32 -> float16 in one pass
+    return scale
+
+
+def decode_into(sample: dict, positions: list[int], buf: BatchBuffer, b: int, zoom: float = 1.0) -> None:
+    """Decode frames ``positions`` of a raw sample into row ``b`` of ``buf`` (its ``h x w``, priors if ``buf``
+    has them). ``zoom >= 1`` magnifies before the centre crop (random-resize augmentation); ``K`` follows the
+    cover-resize + crop exactly. Raises :class:`CorruptMember` (or another decode error) for a broken sample.
     """
     meta = sample_meta(sample)
     H, W = int(meta["height"]), int(meta["width"])
-    oh, ow = out_size if out_size is not None else (H, W)
+    oh, ow = buf.size
     crop = zoom_crop(H, W, oh, ow, zoom)
     idx = None if is_identity(crop) else nearest_indices(crop)
     n = len(meta["frame_ids"])
-    if not positions or min(positions) < 0 or max(positions) >= n:
-        raise ValueError(f"{sample.get('__key__')}: positions {positions} outside the clip's {n} frames")
-    T = len(positions)
-    rgb = np.empty((T, oh, ow, 3), np.uint8)
-    codes = np.empty((T, oh, ow), np.uint16)
+    if len(positions) != buf.T or min(positions) < 0 or max(positions) >= n:
+        raise ValueError(f"{sample.get('__key__')}: positions {positions} do not fit T={buf.T} / {n} frames")
+    rgb = buf.np["rgb"][b]  # [T, h, w, 3]
+    codes = np.empty((buf.T, oh, ow), np.uint16)
     for t, p in enumerate(positions):
         img = decode_rgb_jpeg(_member(sample, member(p, "rgb.jpg")))
         if img.shape[:2] != (H, W):
             raise CorruptMember(f"{sample.get('__key__')}: frame {p} RGB is {img.shape[:2]}, meta says {(H, W)}")
         rgb[t] = resample_rgb(img, crop)
         codes[t] = _codes(sample, member(p, "depth.png"), H, W, idx)
-    mask = torch.from_numpy(codes > 0)  # [T, h, w]
-    depth = torch.from_numpy(depth_lut(*meta["depth_range"])[codes])  # [T, h, w] float32
-    scale = clip_scale(depth, mask)  # [] mean valid z of the clip
-    K = crop_intrinsics_np(np.asarray([meta["K"][p] for p in positions], np.float64), crop)  # [T, 4]
-    out = {
-        "rgb": torch.from_numpy(rgb).permute(0, 3, 1, 2).contiguous(),  # [T, 3, h, w]
-        "depth": (depth / scale).clamp_max(FLOAT16_MAX).to(torch.float16),  # [T, h, w]
-        "mask": mask,
-        "K": torch.from_numpy(K.astype(np.float32)),  # [T, 4]
-        "key": f"{meta['dataset']}/{meta['sequence']}/{clip_start(sample) + positions[0]:06d}",
-    }
-    if priors:
+    scale = _depth_into(codes, _lut(sample, "depth", meta["depth_range"]), buf.t["depth"][b], None)
+    np.greater(codes, 0, out=buf.np["mask"][b])
+    buf.np["K"][b] = crop_intrinsics_np(np.asarray([meta["K"][p] for p in positions], np.float64), crop)
+    if buf.priors:
         prior = meta["prior"]
         pcodes = np.stack([_codes(sample, member(p, "prior.png"), H, W, idx) for p in positions])  # [T, h, w]
-        pdepth = torch.from_numpy(depth_lut(*prior["depth_range"])[pcodes])  # [T, h, w]
-        out["prior_depth"] = (pdepth / scale).clamp_max(FLOAT16_MAX).to(torch.float16)
-        out["prior_mask"] = torch.from_numpy(pcodes > 0)
-        nf = _zoom_nf(np.asarray([prior["nf"][p] for p in positions], np.float64), crop)  # [T, 2]
-        out["prior_nf"] = torch.from_numpy(nf.astype(np.float32))
-    return out
+        _depth_into(pcodes, _lut(sample, "prior", prior["depth_range"]), buf.t["prior_depth"][b], scale)
+        np.greater(pcodes, 0, out=buf.np["prior_mask"][b])
+        buf.np["prior_nf"][b] = _zoom_nf(np.asarray([prior["nf"][p] for p in positions], np.float64), crop)
+    buf.keys[b] = f"{meta['dataset']}/{meta['sequence']}/{clip_start(sample) + positions[0]:06d}"
+
+
+def decode_window(sample: dict, positions: list[int], out_size: tuple[int, int] | None = None, zoom: float = 1.0,
+                  priors: bool = False) -> dict:
+    """One clip as a batch of one (``[1, T, ...]`` tensors, ``key`` a one-element list).
+
+    ``out_size = (h, w)`` cover-resizes the stored frames (``None`` keeps them); see :func:`decode_into`.
+    """
+    meta = sample_meta(sample)
+    h, w = out_size if out_size is not None else (int(meta["height"]), int(meta["width"]))
+    buf = BatchBuffer(1, len(positions), h, w, priors)
+    decode_into(sample, positions, buf, 0, zoom)
+    return buf.batch()

@@ -5,7 +5,8 @@ Training, per DataLoader worker (``rank`` and ``world_size`` are captured in the
 1. each dataset's shard list is split by rank, then by worker (disjoint shards whenever there are enough;
    otherwise the split falls back to a coarser level and logs it), and resampled with
    ``wds.ResampledShards(deterministic=True)`` seeded by ``(seed, rank, worker, epoch)``;
-2. ``wds.tarfile_to_samples`` expands tars into raw samples (bytes), the datasets are mixed by weight, and
+2. tars are expanded into raw samples (bytes) by :func:`gcrafter.data.tario.tar_samples` (webdataset's
+   ``url_opener`` and ``group_by_keys`` around a fast header parser), the datasets are mixed by weight, and
    ``wds.shuffle`` shuffles the still-encoded samples;
 3. samples are batched: clip mode draws one ``T`` per batch from ``num_frames`` and a random ``T``-frame
    window per clip (clips shorter than ``T`` wait in a small buffer for a smaller ``T``); image mode draws
@@ -22,13 +23,13 @@ import random
 from collections import Counter
 from dataclasses import dataclass
 
-import torch
 import webdataset as wds
 from torch.utils.data import IterableDataset, get_worker_info
 
-from .decode import decode_window, has_priors, sample_meta
+from .decode import BatchBuffer, decode_into, has_priors, sample_meta
+from .tario import tar_samples
 
-__all__ = ["SKIPPED", "SkipCounter", "Source", "TrainStream", "ValStream", "collate", "split_urls"]
+__all__ = ["SKIPPED", "SkipCounter", "Source", "TrainStream", "ValStream", "split_urls"]
 
 log = logging.getLogger(__name__)
 
@@ -80,13 +81,6 @@ def split_urls(urls: tuple[str, ...], rank: int, world_size: int, worker: int, n
     return urls
 
 
-def collate(items: list[dict]) -> dict:
-    """Stack clips of equal ``T`` into the batch contract (tensors stacked, ``key`` as a list)."""
-    batch = {k: torch.stack([it[k] for it in items]) for k in items[0] if k != "key"}
-    batch["key"] = [it["key"] for it in items]
-    return batch
-
-
 def _mix(streams: list, weights: list[float], rng: random.Random):
     """Weighted random interleaving of infinite sample streams (``wds.RandomMix`` with a seeded RNG)."""
     total = float(sum(weights))
@@ -127,47 +121,80 @@ def _tar_handler(exn: Exception) -> bool:
     return True
 
 
-class _Decoder:
-    """Decodes windows, counting failures; raises after too many consecutive ones."""
+def _read_tars(src):
+    """Pipeline stage: shard urls -> raw samples (fast tar reader, webdataset grouping, counted errors)."""
+    return tar_samples(src, _tar_handler)
+
+
+def _where(sample: dict) -> str:
+    return f"{sample.get('__url__', '?')}:{sample.get('__key__', '?')}"
+
+
+def _frame_count(sample: dict) -> int | None:
+    """Frames of a raw sample, or None (counted, logged) when its ``meta.json`` is broken."""
+    try:
+        return len(sample_meta(sample)["frame_ids"])
+    except Exception as exc:  # bad meta.json: counted like any corrupt sample
+        SKIPPED.add(type(exc).__name__, _where(sample), exc)
+        return None
+
+
+@dataclass
+class _Job:
+    """One clip of a batch to decode: a raw sample, the frame positions, the zoom."""
+
+    sample: dict
+    positions: list[int]
+    zoom: float
+
+
+class _Filler:
+    """Decodes jobs into a :class:`BatchBuffer`, replacing broken ones; counts and logs every failure."""
 
     def __init__(self, out_size, priors: str) -> None:
         self.out_size = tuple(out_size) if out_size is not None else None
         self.priors = priors
         self.failures = 0
 
-    def __call__(self, sample: dict, positions: list[int], zoom: float) -> dict | None:
-        where = f"{sample.get('__url__', '?')}:{sample.get('__key__', '?')}"
-        try:
-            use_priors = self.priors != "ignore" and has_priors(sample, positions)
-            if self.priors == "require" and not use_priors:
-                SKIPPED.add("no_prior", where, "priors='require' but the sample has no prior members")
-                return None
-            item = decode_window(sample, positions, self.out_size, zoom, use_priors)
-        except Exception as exc:  # a corrupt sample must never end a long job
-            self.failures += 1
-            SKIPPED.add(type(exc).__name__, where, exc)
-            if self.failures >= MAX_CONSECUTIVE_FAILURES:
-                raise RuntimeError(f"{MAX_CONSECUTIVE_FAILURES} samples in a row failed to decode; last: {where}: "
-                                   f"{exc}") from exc
+    def size(self, job: _Job) -> tuple[int, int]:
+        if self.out_size is not None:
+            return self.out_size
+        meta = sample_meta(job.sample)
+        return int(meta["height"]), int(meta["width"])
+
+    def wants_priors(self, jobs: list[_Job]) -> bool:
+        if self.priors == "ignore":
+            return False
+        return all(has_priors(j.sample, j.positions) for j in jobs)
+
+    def fill(self, jobs: list[_Job], next_job, T: int) -> dict | None:
+        """Decode ``jobs`` (``B`` of them) into one batch; ``next_job(priors)`` supplies replacements for broken
+        ones (``None``: the batch shrinks instead; ``None`` is returned if nothing decodes)."""
+        B = len(jobs)
+        priors = self.wants_priors(jobs)
+        buf = BatchBuffer(B, T, *self.size(jobs[0]), priors=priors, shared=get_worker_info() is not None)
+        b, queue = 0, list(reversed(jobs))
+        while b < B:
+            if not queue and next_job is None:
+                break
+            job = queue.pop() if queue else next_job(priors)
+            try:
+                decode_into(job.sample, job.positions, buf, b, job.zoom)
+            except Exception as exc:  # a corrupt sample must never end a long job
+                self.failures += 1
+                SKIPPED.add(type(exc).__name__, _where(job.sample), exc)
+                if self.failures >= MAX_CONSECUTIVE_FAILURES:
+                    raise RuntimeError(f"{MAX_CONSECUTIVE_FAILURES} samples in a row failed to decode; last: "
+                                       f"{_where(job.sample)}: {exc}") from exc
+                continue
+            self.failures = 0
+            b += 1
+        if b == 0:
             return None
-        self.failures = 0
-        return item
-
-
-def _frame_count(sample: dict) -> int | None:
-    try:
-        return len(sample_meta(sample)["frame_ids"])
-    except Exception as exc:  # bad meta.json: counted like any corrupt sample
-        SKIPPED.add(type(exc).__name__, f"{sample.get('__url__', '?')}:{sample.get('__key__', '?')}", exc)
-        return None
-
-
-def _collate_compatible(items: list[dict]) -> dict:
-    """Collate; prior keys are kept only if every clip of the batch has them."""
-    keys = set(items[0])
-    for it in items[1:]:
-        keys &= set(it)
-    return collate([{k: it[k] for k in it if k in keys} for it in items])
+        batch = buf.batch()
+        if b < B:
+            batch = {k: (v[:b] if k != "key" else v[:b]) for k, v in batch.items()}
+        return batch
 
 
 class TrainStream(IterableDataset):
@@ -175,7 +202,8 @@ class TrainStream(IterableDataset):
 
     ``mode``: ``"image"`` (batches ``[B, 1, ...]``) or ``"clip"`` (``[B, T, ...]``, ``T`` uniform in
     ``num_frames`` per batch). ``zoom_range``: random-resize factors (``(1, 1)`` = off). ``priors``:
-    ``"auto"`` (decode when present), ``"require"`` (skip clips without) or ``"ignore"``.
+    ``"auto"`` (decode when every clip of a batch has them), ``"require"`` (skip clips without) or
+    ``"ignore"``.
     """
 
     def __init__(
@@ -222,7 +250,7 @@ class TrainStream(IterableDataset):
         guard = _Guard(src.name)
         shards = wds.ResampledShards(list(urls), seed=seed, deterministic=True, worker_seed=lambda: 0,
                                      empty_check=True)
-        pipe = wds.DataPipeline(shards, guard.urls, wds.tarfile_to_samples(handler=_tar_handler), guard.samples)
+        pipe = wds.DataPipeline(shards, guard.urls, _read_tars, guard.samples)
         return iter(pipe)
 
     def __iter__(self):
@@ -236,67 +264,78 @@ class TrainStream(IterableDataset):
         samples = wds.shuffle(self.shuffle_buffer, initial=self.shuffle_buffer, rng=random.Random(rng.random()))(
             samples
         )
-        decoder = _Decoder(self.out_size, self.priors)
+        if self.priors == "require":
+            samples = self._with_priors(samples)
+        filler = _Filler(self.out_size, self.priors)
         if self.mode == "clip":
-            return self._clip_batches(samples, decoder, rng)
-        return self._image_batches(samples, decoder, rng)
+            return self._clip_batches(samples, filler, rng)
+        return self._image_batches(samples, filler, rng)
+
+    @staticmethod
+    def _with_priors(samples):
+        for s in samples:
+            n = _frame_count(s)
+            if n is not None and has_priors(s, list(range(n))):
+                yield s
+            elif n is not None:
+                SKIPPED.add("no_prior", _where(s), "priors='require' but the sample has no prior members")
 
     def _zoom(self, rng: random.Random) -> float:
         z0, z1 = self.zoom_range
         return z0 if z0 == z1 else rng.uniform(z0, z1)
 
-    def _clip_batches(self, samples, decoder: _Decoder, rng: random.Random):
-        pending: list[tuple[dict, int]] = []  # clips too short for the current T
+    def _clip_batches(self, samples, filler: _Filler, rng: random.Random):
+        pending: list[tuple[dict, int]] = []  # clips too short for recent T, waiting for a smaller one
         cap = max(self.batch_size, 4)
+
+        def job(T: int, priors: bool | None = None) -> _Job:
+            for j in range(len(pending) - 1, -1, -1):
+                sample, n = pending[j]
+                if n >= T and (not priors or has_priors(sample, list(range(n)))):
+                    pending.pop(j)
+                    return self._window(sample, n, T, rng)
+            while True:
+                sample = next(samples)
+                n = _frame_count(sample)
+                if n is None:
+                    continue
+                if n >= T and (not priors or has_priors(sample, list(range(n)))):
+                    return self._window(sample, n, T, rng)
+                pending.append((sample, n))
+                if len(pending) > cap:
+                    old, _ = pending.pop(0)
+                    SKIPPED.add("too_short", _where(old),
+                                f"clip shorter than every recent T (num_frames={list(self.num_frames)})")
+
         while True:
             T = rng.randint(*self.num_frames)
-            items: list[dict] = []
-            for j in range(len(pending) - 1, -1, -1):  # reuse waiting clips that fit this T
-                if len(items) < self.batch_size and pending[j][1] >= T:
-                    sample, n = pending.pop(j)
-                    item = self._window(sample, n, T, decoder, rng)
-                    if item is not None:
-                        items.append(item)
-            while len(items) < self.batch_size:
-                sample = next(samples)
-                n = _frame_count(sample)
-                if n is None:
-                    continue
-                if n < T:
-                    pending.append((sample, n))
-                    if len(pending) > cap:
-                        old, _ = pending.pop(0)
-                        SKIPPED.add("too_short", old.get("__key__", "?"),
-                                    f"clip shorter than every recent T (num_frames={list(self.num_frames)})")
-                    continue
-                item = self._window(sample, n, T, decoder, rng)
-                if item is not None:
-                    items.append(item)
-            yield _collate_compatible(items)
+            jobs = [job(T) for _ in range(self.batch_size)]
+            yield filler.fill(jobs, lambda priors, T=T: job(T, priors), T)
 
-    def _window(self, sample: dict, n: int, T: int, decoder: _Decoder, rng: random.Random) -> dict | None:
+    def _window(self, sample: dict, n: int, T: int, rng: random.Random) -> _Job:
         start = rng.randint(0, n - T)
-        return decoder(sample, list(range(start, start + T)), self._zoom(rng))
+        return _Job(sample, list(range(start, start + T)), self._zoom(rng))
 
-    def _image_batches(self, samples, decoder: _Decoder, rng: random.Random):
-        buffer: list[dict] = []
+    def _image_batches(self, samples, filler: _Filler, rng: random.Random):
+        refs: list[tuple[dict, int]] = []  # (raw sample, frame position), shuffled by random picking
         size = max(self.batch_size, 2 * self.frames_per_clip, self.shuffle_buffer)
+
+        def job(priors: bool | None = None) -> _Job:
+            while True:
+                while len(refs) < size:
+                    sample = next(samples)
+                    n = _frame_count(sample)
+                    if n is not None:
+                        refs.extend((sample, p) for p in rng.sample(range(n), min(self.frames_per_clip, n)))
+                k = rng.randrange(len(refs))
+                refs[k], refs[-1] = refs[-1], refs[k]
+                sample, p = refs.pop()
+                if not priors or has_priors(sample, [p]):
+                    return _Job(sample, [p], self._zoom(rng))
+
         while True:
-            while len(buffer) < size:
-                sample = next(samples)
-                n = _frame_count(sample)
-                if n is None:
-                    continue
-                for p in rng.sample(range(n), min(self.frames_per_clip, n)):
-                    item = decoder(sample, [p], self._zoom(rng))
-                    if item is not None:
-                        buffer.append(item)
-            picked = []
-            for _ in range(self.batch_size):
-                k = rng.randrange(len(buffer))
-                buffer[k], buffer[-1] = buffer[-1], buffer[k]
-                picked.append(buffer.pop())
-            yield _collate_compatible(picked)
+            jobs = [job() for _ in range(self.batch_size)]
+            yield filler.fill(jobs, job, 1)
 
 
 class ValStream(IterableDataset):
@@ -311,31 +350,29 @@ class ValStream(IterableDataset):
         self.sources, self.T, self.clips = list(sources), max(1, int(num_frames)), int(clips)
         self.batch_size, self.out_size, self.priors = max(1, int(batch_size)), out_size, priors
 
-    def _items(self):
-        decoder = _Decoder(self.out_size, self.priors)
+    def _jobs(self):
         for src in self.sources:
             taken = 0
-            pipe = wds.DataPipeline(wds.SimpleShardList(list(src.urls)), wds.tarfile_to_samples(handler=_tar_handler))
+            pipe = wds.DataPipeline(wds.SimpleShardList(list(src.urls)), _read_tars)
             for sample in pipe:
                 if taken >= self.clips:
                     break
                 n = _frame_count(sample)
                 if n is None or n < self.T:
                     continue
-                item = decoder(sample, list(range(self.T)), 1.0)
-                if item is not None:
-                    taken += 1
-                    yield item
+                taken += 1
+                yield _Job(sample, list(range(self.T)), 1.0)
             if taken < self.clips:
                 log.info("%s: validation found %d clips of >= %d frames (asked for %d)", src.name, taken, self.T,
                          self.clips)
 
     def __iter__(self):
-        batch: list[dict] = []
-        for item in self._items():
-            batch.append(item)
-            if len(batch) == self.batch_size:
-                yield _collate_compatible(batch)
-                batch = []
-        if batch:
-            yield _collate_compatible(batch)
+        filler = _Filler(self.out_size, "ignore" if self.priors == "ignore" else "auto")
+        jobs = self._jobs()
+        while True:
+            batch_jobs = [j for _, j in zip(range(self.batch_size), jobs)]
+            if not batch_jobs:
+                return
+            batch = filler.fill(batch_jobs, None, self.T)
+            if batch is not None:
+                yield batch

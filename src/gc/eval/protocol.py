@@ -28,7 +28,10 @@ from gcrafter.metrics.functional import affine_depth_errors, point_map_errors
 from .gt import GTClip, GTError, load_gt, read_filename_list
 from .predictions import Prediction, PredictionError, load_prediction
 
-__all__ = ["MAX_DEPTH", "POINT_KEYS", "DEPTH_KEYS", "WEIGHTED", "ProtocolConfig", "evaluate_benchmark", "evaluate_clip"]
+__all__ = [
+    "DEPTH_KEYS", "MAX_DEPTH", "POINT_KEYS", "WEIGHTED", "ProtocolConfig", "evaluate_benchmark", "evaluate_clip",
+    "pack_valid",
+]
 
 log = logging.getLogger("gcrafter.eval")
 
@@ -66,20 +69,46 @@ def _clip_mean(errors: dict[str, torch.Tensor], keys: tuple[str, ...]) -> dict[s
     return {k: float(errors[k][valid].double().mean()) for k in keys}
 
 
-def evaluate_clip(pred: Prediction, gt: GTClip, cfg: ProtocolConfig) -> dict:
+def pack_valid(mask: torch.Tensor, *tensors: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    """Gather each frame's GT-valid pixels to the front: ``mask [T, H, W]`` -> ``[T, 1, N]``, tensors
+    ``[T, H, W, ...]`` -> ``[T, 1, N, ...]`` with ``N`` the largest per-frame valid count (padding masked out).
+
+    Exact for the protocol (per-frame means and the video-level fits only see valid pixels) and much
+    smaller for sparse GT (LiDAR: KITTI, DDAD). Inputs come back unchanged when it would not save half.
+    """
+    T, H, W = mask.shape
+    flat = mask.reshape(T, H * W)  # [T, HW]
+    n = max(int(flat.sum(1).max()), 1)
+    if n > H * W // 2:
+        return (mask, *tensors)
+    idx = torch.argsort((~flat).to(torch.uint8), dim=1, stable=True)[:, :n]  # [T, N], valid pixels first
+    out = [torch.gather(flat, 1, idx)[:, None]]  # [T, 1, N]
+    for x in tensors:
+        rest = x.shape[3:]
+        xf = x.reshape(T, H * W, *rest)  # [T, HW, ...]
+        ix = idx.reshape(T, n, *([1] * len(rest))).expand(T, n, *rest)
+        out.append(torch.gather(xf, 1, ix)[:, None])  # [T, 1, N, ...]
+    return tuple(out)
+
+
+def evaluate_clip(pred: Prediction, gt: GTClip, cfg: ProtocolConfig, device: str | torch.device = "cpu") -> dict:
     """Both protocols on one clip: ``{"point": {...} | None, "depth": {...}, "frames", "valid_frames"}``."""
     out: dict = {"prediction": pred.kind, "frames": int(gt.shape[0])}
     if pred.resized_from is not None:
         out["resized_from"] = list(pred.resized_from)
+    valid = gt.valid_mask.to(device)
+    # invalid GT pixels never enter the fits (released: filtered out); neutral values keep 0 * weight finite
+    gt_pts = torch.where(valid[..., None], gt.point_map.to(device), gt.point_map.new_tensor([0.0, 0.0, 1.0]).to(device))
+    valid, gt_pts, values = pack_valid(valid, gt_pts, pred.values.to(device))
     if pred.kind == "point_map":
-        e = point_map_errors(pred.values, gt.point_map, gt.valid_mask, use_weight=cfg.use_weight)
+        e = point_map_errors(values, gt_pts, valid, use_weight=cfg.use_weight)
         out["point"] = _clip_mean(e, POINT_KEYS) | {"scale_p": float(e["scale_p"]), "scale_d": float(e["scale_d"])}
         out["valid_frames"] = int(e["valid"].sum())
-        d = affine_depth_errors(pred.values[..., 2], gt.depth, gt.valid_mask, cfg.max_depth, "depth", cfg.use_weight)
+        d = affine_depth_errors(values[..., 2], gt_pts[..., 2], valid, cfg.max_depth, "depth", cfg.use_weight)
     else:
         out["point"] = None
         space = "disparity" if pred.kind == "disparity" else "depth"
-        d = affine_depth_errors(pred.values, gt.depth, gt.valid_mask, cfg.max_depth, space, use_weight=False)
+        d = affine_depth_errors(values, gt_pts[..., 2], valid, cfg.max_depth, space, use_weight=False)
     out["depth"] = _clip_mean(d, DEPTH_KEYS)
     out["depth_valid_frames"] = int(d["valid"].sum())
     if d.get("degenerate"):
@@ -97,7 +126,12 @@ def _mean(clips: list[dict], protocol: str, keys: tuple[str, ...]) -> dict[str, 
 
 
 def evaluate_benchmark(
-    gt_dir: str | Path, pred_dir: str | Path, cfg: ProtocolConfig, method: str | None = None, progress: bool = True
+    gt_dir: str | Path,
+    pred_dir: str | Path,
+    cfg: ProtocolConfig,
+    method: str | None = None,
+    progress: bool = True,
+    device: str | torch.device = "cpu",
 ) -> dict:
     """Score every clip of ``gt_dir`` against ``pred_dir``; the report dict (see :mod:`gcrafter.eval.report`)."""
     gt_dir, pred_dir = Path(gt_dir), Path(pred_dir)
@@ -108,7 +142,7 @@ def evaluate_benchmark(
         try:
             gt = load_gt(gt_dir / entry.data)
             pred = load_prediction(pred_dir / entry.prediction, gt.shape)
-            clips[entry.video] = evaluate_clip(pred, gt, cfg)
+            clips[entry.video] = evaluate_clip(pred, gt, cfg, device)
         except (GTError, PredictionError) as e:
             errors[entry.video] = str(e)
             print(f"gcrafter-evaluate: {e}", file=sys.stderr)

@@ -9,7 +9,7 @@ A report is what :func:`gcrafter.eval.protocol.evaluate_benchmark` returns, one 
 paper's column order, values in percent (3 significant digits), best in bold and second best in italics,
 and "Avg. Rank": per (dataset, metric) column the methods are ranked (1 = best; Rel lower is better,
 delta higher; ties share the average rank), and a method's ranks are averaged over the columns where it
-has a value. The paper's own rank column cannot be reproduced exactly from its rounded table (within 0.3
+has a value. The paper's own rank column cannot be reproduced exactly from its rounded table (within 0.4
 with this rule), so it is not used as a test oracle.
 """
 

@@ -68,7 +68,7 @@ class VAEObjective(nn.Module):
         """Total loss and metrics.
 
         ``pred_pmap [B, T, C, H, W]`` (decoder point heads), ``pred_mask [B, T, H, W]`` (mask logit);
-        ``targets`` from :func:`gcrafter.data.targets.make_targets` (``pmap``, ``points``, ``mask``, ``disp``);
+        ``targets`` from :func:`gcrafter.data.targets.make_targets` (``pmap``, ``mask``, ``disp``);
         ``svd_decoded [B, T, 3, H, W]``, the frozen SVD decoder's output of z_pmap (required when
         ``use_identity``; ignored otherwise).
         """
@@ -80,7 +80,10 @@ class VAEObjective(nn.Module):
             )
         loss, metrics = recon_loss(pred_pmap, gt_pmap, mask, prefix=prefix)
         pred_points = pmap_to_points(pred_pmap, self.representation)  # [B, T, H, W, 3]
-        l_n, m = normal_loss(pred_points, targets["points"], mask, prefix=prefix)
+        # GT normals from the GT point map in the same representation: a perfect prediction gives L_n = 0 (the
+        # released ray convention recovers x, y to within (W-1)/W, (H-1)/H of the pinhole points)
+        gt_points = pmap_to_points(gt_pmap, self.representation)  # [B, T, H, W, 3]
+        l_n, m = normal_loss(pred_points, gt_points, mask, prefix=prefix)
         loss = loss + self.lambda_n * l_n
         metrics.update(m)
         if self.use_ms:

@@ -9,6 +9,7 @@ the cuboid ablation (``in_channels=5``, ``out_channels=(1, 1, 1, 1)``). The mask
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Iterator, Sequence
 
 import torch
@@ -20,6 +21,8 @@ from torch import nn
 from .pmap_decoder import PMapTemporalDecoder
 
 __all__ = ["PointMapVAE", "TEMPORAL_PARAM_MARKERS", "representation_channels"]
+
+log = logging.getLogger(__name__)
 
 # Parameter-name fragments of the decoder's temporal layers (trained alone in VAE stage 2).
 TEMPORAL_PARAM_MARKERS = ("temporal_res_block", "time_mixer", "time_conv_outs")
@@ -83,6 +86,11 @@ class PointMapVAE(ModelMixin, ConfigMixin):
         )
         nn.init.zeros_(self.encoder.conv_out.weight)  # zero convolution: z_pmap = SVD mean at init
         nn.init.zeros_(self.encoder.conv_out.bias)
+        if dec_layers_per_block < 2:
+            log.warning(
+                "dec_layers_per_block=%d: diffusers' MidBlockTemporalDecoder then never calls its attention "
+                "(unused parameters; DDP needs find_unused_parameters=true)", dec_layers_per_block
+            )
         self.decoder = PMapTemporalDecoder(
             in_channels=latent_channels,
             out_channels=tuple(out_channels),

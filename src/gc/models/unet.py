@@ -89,9 +89,8 @@ class UNetSpatioTemporalConditionModelVid2vid(UNetSpatioTemporalConditionModel):
     kept), which is what makes 110-frame clips fit.
     """
 
-    def __init__(self, *args, **kwargs) -> None:
-        super().__init__(*args, **kwargs)
-        self.gradient_checkpointing = False
+    # Class-level default (no __init__ override: diffusers reads the config keys from the parent's signature).
+    gradient_checkpointing = False
 
     # -- loading ---------------------------------------------------------------------------------------------
     @classmethod

@@ -364,7 +364,7 @@ class _Run:
     # -- the run -------------------------------------------------------------------------------------------
 
     def results(self, generator: torch.Generator | None) -> Iterator[ResultChunk]:
-        p, opts, plan, C = self.p, self.opts, self.plan, self.C
+        p, opts, plan = self.p, self.opts, self.plan
         stats, chunk_iter = self.prior_pass()
 
         # conditioning buffer over frames [buf_start, buf_start + len)

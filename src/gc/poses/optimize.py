@@ -150,30 +150,46 @@ class _Model(torch.nn.Module):
         return torch.exp(torch.cat([torch.zeros_like(self.log_depth[:1]), self.log_depth]))  # [T]
 
 
-def _residuals(model: _Model, obs: Observations, K0: torch.Tensor, depth_weight: float):
-    """Squared residual norms ``[M, L, L]`` (slot i lifted, projected into slot j), pair mask, pixel part."""
-    R, t = model.poses()
+@dataclass
+class _Pairs:
+    """Flat list of the ``P`` constrained pairs: source slot ``(row, i)`` lifted, projected into slot ``j``."""
+
+    src: torch.Tensor  # [P] flat index into the [M * L] slots
+    dst: torch.Tensor  # [P]
+
+    @staticmethod
+    def from_obs(obs: Observations) -> _Pairs:
+        M, L = obs.valid.shape
+        off = ~torch.eye(L, dtype=torch.bool)
+        m, i, j = torch.nonzero(obs.valid[:, :, None] & obs.valid[:, None, :] & off, as_tuple=True)
+        return _Pairs(m * L + i, m * L + j)
+
+
+def _residuals(model: _Model, obs: Observations, pairs: _Pairs, K0: torch.Tensor, depth_weight: float):
+    """Squared residual norms ``[P]`` (pixels, plus the weighted relative depth) and the pixel part ``[P]``."""
+    R, t = model.poses()  # [T, 3, 3], [T, 3] camera-to-world
     K = focal_scale_intrinsics(K0, torch.exp(model.log_focal))  # [T, 4]
-    s = model.depth_scale()
-    f = obs.frame  # [M, L]
-    Kf = K[f]  # [M, L, 4]
-    z = obs.z * s[f]  # [M, L]
-    Xw = (R[f] @ lift(obs.uv, z, Kf)[..., None])[..., 0] + t[f]  # [M, L, 3] world points of each slot
-    d = Xw[:, :, None, :] - t[f][:, None, :, :]  # [M, Li, Lj, 3]
-    Xj = torch.einsum("mjba,mijb->mija", R[f], d)  # [M, Li, Lj, 3] = R_j^T (Xw_i - t_j)
-    zj = Xj[..., 2]
-    Kj = Kf[:, None, :, :]  # [M, 1, Lj, 4]
+    s = model.depth_scale()  # [T]
+    f = obs.frame.reshape(-1)  # [M*L]
+    sel = torch.index_select  # gathers whose backward is a cheap index_add
+    z = obs.z.reshape(-1) * sel(s, 0, f)  # [M*L]
+    uv = obs.uv.reshape(-1, 2)  # [M*L, 2]
+    Xw = (sel(R, 0, f) * lift(uv, z, sel(K, 0, f))[:, None, :]).sum(-1) + sel(t, 0, f)  # [M*L, 3] world points
+    fj = sel(f, 0, pairs.dst)  # [P] frame of the target slot
+    d = sel(Xw, 0, pairs.src) - sel(t, 0, fj)  # [P, 3]
+    Xj = (sel(R, 0, fj) * d[:, :, None]).sum(-2)  # [P, 3] = R_j^T (Xw_i - t_j)
+    Kj = sel(K, 0, fj)  # [P, 4]
+    zj = Xj[:, 2]
     zsafe = torch.where(zj > 1e-9, zj, torch.ones_like(zj))
-    du = Kj[..., 0] * Xj[..., 0] / zsafe + Kj[..., 2] - obs.uv[:, None, :, 0]
-    dv = Kj[..., 1] * Xj[..., 1] / zsafe + Kj[..., 3] - obs.uv[:, None, :, 1]
-    zobs = z[:, None, :].clamp_min(1e-9)
-    fbar = 0.5 * (Kj[..., 0] + Kj[..., 1])
-    dz = depth_weight * fbar * (zj - zobs) / zobs
-    L = obs.frame.shape[1]
-    off = ~torch.eye(L, dtype=torch.bool)
-    mask = obs.valid[:, :, None] & obs.valid[:, None, :] & off & (zj > 1e-9)  # [M, Li, Lj]
+    uvj = sel(uv, 0, pairs.dst)
+    du = Kj[:, 0] * Xj[:, 0] / zsafe + Kj[:, 2] - uvj[:, 0]
+    dv = Kj[:, 1] * Xj[:, 1] / zsafe + Kj[:, 3] - uvj[:, 1]
+    zobs = sel(z, 0, pairs.dst).clamp_min(1e-9)
+    dz = (depth_weight * 0.5) * (Kj[:, 0] + Kj[:, 1]) * (zj - zobs) / zobs
     pix2 = du * du + dv * dv
-    return pix2 + dz * dz, mask, pix2
+    r2 = pix2 + dz * dz
+    behind = zj <= 1e-9  # a point behind camera j: a large constant penalty, no gradient through it
+    return torch.where(behind, torch.full_like(r2, 1e6), r2), pix2
 
 
 def optimize_poses(
@@ -200,11 +216,12 @@ def optimize_poses(
         raise ValueError(f"unknown init {cfg.init!r}: expected procrustes or identity")
     scene_scale = float(obs.z[obs.valid].median())
     model = _Model(init, scene_scale, cfg)
-    n_pairs = max(1, obs.num_pairs())
+    pairs = _Pairs.from_obs(obs)
+    n_pairs = max(1, int(pairs.src.numel()))
 
     def objective() -> torch.Tensor:
-        r2, mask, _ = _residuals(model, obs, K0, cfg.depth_weight)
-        return robust_loss(r2[mask], cfg.loss, cfg.delta).sum() / n_pairs
+        r2, _ = _residuals(model, obs, pairs, K0, cfg.depth_weight)
+        return robust_loss(r2, cfg.loss, cfg.delta).sum() / n_pairs
 
     with torch.no_grad():
         loss_init = float(objective())
@@ -224,7 +241,7 @@ def optimize_poses(
             loss = objective()
             loss.backward()
             adam.step()
-            val = float(loss)
+            val = float(loss.detach())
             history.append(val)
             if it % 20 == 0:
                 bar.set_postfix(loss=f"{val:.4g}")
@@ -252,17 +269,17 @@ def optimize_poses(
         lbfgs.step(closure)
         bar.close()
     with torch.no_grad():
-        r2, mask, pix2 = _residuals(model, obs, K0, cfg.depth_weight)
-        loss_final = float(robust_loss(r2[mask], cfg.loss, cfg.delta).sum() / n_pairs)
+        r2, pix2 = _residuals(model, obs, pairs, K0, cfg.depth_weight)
+        loss_final = float(robust_loss(r2, cfg.loss, cfg.delta).sum() / n_pairs)
         R, t = model.poses()
         c2w = make_pose(R, t)  # [T, 4, 4]
         Kf = focal_scale_intrinsics(K0, torch.exp(model.log_focal))
-        err = torch.sqrt(pix2[mask])
+        err = torch.sqrt(pix2)
         stats = {
             "frames": T,
             "rows": obs.num_rows,
             "observations": int(obs.valid.sum()),
-            "pairs": int(mask.sum()),
+            "pairs": n_pairs,
             "unobserved_frames": unseen,
             "loss_init": loss_init,
             "loss_final": loss_final,

@@ -130,10 +130,12 @@ class UNetTask(TrainTask):
     # -- forward ----------------------------------------------------------------------------------------
 
     def targets(self, batch: dict) -> dict:
-        """The batch's :func:`make_targets` keys (computed here when the DataModule did not merge them)."""
-        if "vae_input" in batch and batch["vae_input"].shape[2] == 4:
-            return batch
-        return {**batch, **make_targets(batch, robust_disparity=self.robust_disparity)}
+        """:func:`make_targets` of the batch: ``batch["targets"]`` (the DataModule's), keys merged into the batch,
+        or computed here."""
+        for source in (batch.get("targets"), batch):
+            if isinstance(source, dict) and "vae_input" in source and source["vae_input"].shape[2] == 4:
+                return source
+        return make_targets(batch, robust_disparity=self.robust_disparity)
 
     def encode(self, batch: dict) -> tuple[dict, UNetInputs]:
         targets = self.targets(batch)

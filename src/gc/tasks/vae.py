@@ -2,8 +2,8 @@
 the decoder's temporal layers only). The frozen SVD VAE encodes the normalised disparity; the point-map VAE
 adds its residual offset to the posterior mean and decodes ``[point channels, mask logit]``.
 
-Batches follow :mod:`gcrafter.data.targets` (compact keys plus the :func:`make_targets` keys merged by the
-DataModule). Networks are built here from plain config dicts, so checkpoints hold no pickled modules, and
+Batches follow :mod:`gcrafter.data.targets`: the compact keys plus ``batch["targets"]`` (the
+:func:`make_targets` dict the DataModule adds on the device). Networks are built here from plain config dicts, so checkpoints hold no pickled modules, and
 :meth:`PointMapVAETask.export` writes ``point_map_vae/`` in the released ``save_pretrained`` layout.
 """
 
@@ -161,12 +161,15 @@ class PointMapVAETask(TrainTask):
     # -- forward ----------------------------------------------------------------------------------------
 
     def targets(self, batch: dict) -> dict:
-        """The batch's :func:`make_targets` keys, recomputed if its point map is another representation."""
-        if "pmap" in batch and batch["pmap"].shape[2] == pmap_channels(self.representation):
-            return batch
+        """The batch's :func:`make_targets` dict (``batch["targets"]``, as the DataModule adds it, or keys merged
+        into the batch); recomputed from the compact keys when missing or made for another representation."""
+        channels = pmap_channels(self.representation)
+        for candidate in (batch.get("targets"), batch):
+            if isinstance(candidate, dict) and "pmap" in candidate and candidate["pmap"].shape[2] == channels:
+                return candidate
         if "depth" not in batch:
-            raise KeyError("VAE batch: needs the make_targets keys (pmap, points, mask, disp, vae_input) or depth/mask/K")
-        return {**batch, **make_targets(batch, representation=self.representation)}
+            raise KeyError("VAE batch: needs make_targets keys (pmap, points, mask, disp, vae_input) or depth/mask/K")
+        return make_targets(batch, representation=self.representation)
 
     def forward(self, targets: dict) -> dict[str, torch.Tensor]:
         """Encode and decode one batch. Returns ``pred_pmap [B,T,C,H,W]``, ``pred_mask [B,T,H,W]`` (logit),
@@ -197,7 +200,7 @@ class PointMapVAETask(TrainTask):
 
     def training_step(self, batch: dict, batch_idx: int):
         loss, metrics, _ = self.step(batch, "train")
-        batch_size = int(batch["rgb"].shape[0]) if "rgb" in batch else None
+        batch_size = int(batch["mask"].shape[0])
         self.log_dict({k: v for k, v in metrics.items() if k != "train/loss"}, on_step=True, batch_size=batch_size)
         self.log("train/loss", metrics["train/loss"], on_step=True, prog_bar=True, batch_size=batch_size)
         return self.guard_loss(loss)

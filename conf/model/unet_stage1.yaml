@@ -1,0 +1,26 @@
+# UNet stage 1: the whole UNet on clips of 1-25 frames (paper: lr 1e-5, batch 8, 40K it), from DepthCrafter's
+# UNet (unet group). The point-map VAE comes from init_from (auto: the newest finished vae_stage2 run).
+_target_: gcrafter.tasks.unet.UNetStage1Task
+svd: ${svd}
+unet: ${unet}
+prior: ${prior}                # online prior for clips without stored priors; prior=none is the no-prior ablation
+variant: diff                  # diff (EDM diffusion, 12 input channels) | determ (one-shot, 8 input channels)
+vae_from: null                 # latent-alignment ablation: a VAE run/export dir replacing init_from's point_map_vae
+use_stored_priors: true        # use the shards' NNN.prior.png members when present
+p_mean: 0.7                    # EDM: log sigma ~ N(p_mean, p_std^2)
+p_std: 1.6
+val_steps: 5                   # Euler steps of the validation sampler (SVD Karras sigmas)
+gradient_checkpointing: false
+chunk_size: 16                 # frames per chunk of the frozen encoders
+robust_disparity: false        # make_targets disparity normalisation (must match the VAE's training)
+max_skipped_batches: 100
+optimizer:
+  _target_: torch.optim.AdamW
+  _partial_: true
+  lr: 1.0e-5
+  weight_decay: 0.01
+scheduler:
+  _target_: torch.optim.lr_scheduler.ConstantLR
+  _partial_: true
+  factor: 1.0
+  total_iters: 0
