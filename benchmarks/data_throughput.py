@@ -4,7 +4,8 @@
 
 Frames/s of ``ShardDataModule``'s training loader (image mode and clip mode, 1 and 2 workers) next to the
 raw decode bound: decoding the same kind of frames (JPEG + 16-bit PNG with OpenCV, bytes already in
-memory, no pipeline) with the same number of processes. Without ``--shards`` a synthetic shard set at
+memory, no pipeline) with the same number of processes. A second table compares CPU time in one process
+(the loader with ``num_workers=0`` vs plain decoding): the per-worker efficiency, robust to a shared machine. Without ``--shards`` a synthetic shard set at
 320x640 is built in a temporary folder. Prints a table; the last line is one JSON object.
 """
 
@@ -53,40 +54,44 @@ def _decode_all(frames: list[tuple[bytes, bytes]]) -> int:
     return len(frames)
 
 
-def decode_bound(frames: list[tuple[bytes, bytes]], procs: int, repeats: int = 3) -> float:
-    """Frames/s of plain decoding with ``procs`` processes (best of ``repeats``)."""
-    best = 0.0
+def _timed_decode(frames: list[tuple[bytes, bytes]]) -> tuple[int, float, float]:
+    t, c = time.perf_counter(), time.process_time()
+    n = _decode_all(frames)
+    return n, time.perf_counter() - t, time.process_time() - c
+
+
+def decode_bound(frames: list[tuple[bytes, bytes]], procs: int, pool=None) -> tuple[float, float]:
+    """``(wall frames/s, frames per CPU-second)`` of plain decoding with ``procs`` processes."""
     if procs == 1:
-        _decode_all(frames[:8])
-        for _ in range(repeats):
-            t = time.perf_counter()
-            n = _decode_all(frames)
-            best = max(best, n / (time.perf_counter() - t))
-        return best
-    chunks = [frames[i::procs] for i in range(procs)]
-    with mp.get_context("spawn").Pool(procs) as pool:
-        pool.map(_decode_all, [c[:4] for c in chunks])
-        for _ in range(repeats):
-            t = time.perf_counter()
-            n = sum(pool.map(_decode_all, chunks))
-            best = max(best, n / (time.perf_counter() - t))
-    return best
+        n, wall, cpu = _timed_decode(frames)
+        return n / wall, n / cpu
+    t = time.perf_counter()
+    parts = pool.map(_timed_decode, [frames[i::procs] for i in range(procs)])
+    wall = time.perf_counter() - t
+    n = sum(p[0] for p in parts)
+    return n / wall, n / sum(p[2] for p in parts)
 
 
-def loader_fps(root: str, mode: str, workers: int, batches: int, batch_size: int, frames: int) -> float:
-    """Frames/s of the training loader after a warm-up of 2 batches per worker."""
+def make_module(root: str, mode: str, workers: int, batches: int, batch_size: int, frames: int) -> ShardDataModule:
     num_frames = (1, 1) if mode == "image" else (frames, frames)
-    dm = ShardDataModule(root=root, datasets={"synthetic": 1.0}, mode=mode, num_frames=num_frames,
-                         batch_size=batch_size, num_workers=workers, epoch_batches=batches + 2 * max(workers, 1),
-                         shuffle_buffer=8, pin_memory=False, persistent_workers=False)
-    it = iter(dm.train_dataloader())
+    return ShardDataModule(root=root, datasets={"synthetic": 1.0}, mode=mode, num_frames=num_frames,
+                           batch_size=batch_size, num_workers=workers, epoch_batches=batches + 2 * max(workers, 1),
+                           shuffle_buffer=8, pin_memory=False, persistent_workers=False)
+
+
+def loader_fps(root: str, mode: str, workers: int, batches: int, batch_size: int, frames: int) -> tuple[float, float]:
+    """``(wall frames/s, frames per CPU-second of this process)`` after a warm-up of 2 batches per worker.
+
+    The CPU figure is meaningful with ``workers=0`` (all work in this process): the per-worker cost.
+    """
+    it = iter(make_module(root, mode, workers, batches, batch_size, frames).train_dataloader())
     for _ in range(2 * max(workers, 1)):
         next(it)
-    n, t = 0, time.perf_counter()
+    n, t, c = 0, time.perf_counter(), time.process_time()
     for _ in range(batches):
         b = next(it)
         n += b["depth"].shape[0] * b["depth"].shape[1]
-    return n / (time.perf_counter() - t)
+    return n / (time.perf_counter() - t), n / (time.process_time() - c)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -95,25 +100,40 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--batches", type=int, default=12)
     p.add_argument("--batch-size", type=int, default=8)
     p.add_argument("--frames", type=int, default=8, help="T of the clip-mode rows")
+    p.add_argument("--repeats", type=int, default=3, help="interleaved repetitions; the best of each is kept")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
-    with tempfile.TemporaryDirectory() as tmp:
+    cv2.setNumThreads(1)
+    with tempfile.TemporaryDirectory() as tmp, mp.get_context("spawn").Pool(2) as pool:
         root = str(args.shards or tmp)
         if args.shards is None:
             ensure_synthetic_shards(root, sequences=8, frames=24, val_sequences=0)
-        frames = frame_bytes(list_shards(root, "synthetic"), 192)
-        bound = {w: decode_bound(frames, w) for w in (1, 2)}
-        rows, figures = [], {}
-        for mode in ("image", "clip"):
-            for w in (1, 2):
-                fps = loader_fps(root, mode, w, args.batches, args.batch_size, args.frames)
-                ratio = fps / bound[w]
-                rows.append((mode, w, fps, bound[w], ratio))
-                figures[f"{mode}_{w}w_vs_decode"] = round(ratio, 3)
-    print(f"{'mode':<6} {'workers':>7} {'loader fr/s':>12} {'decode fr/s':>12} {'ratio':>6}")
-    for mode, w, fps, b, r in rows:
-        print(f"{mode:<6} {w:>7} {fps:>12.1f} {b:>12.1f} {r:>6.2f}")
-    figures.update({"decode_fps_1": round(bound[1], 1), "decode_fps_2": round(bound[2], 1)})
+        frames = frame_bytes(list_shards(root, "synthetic"), 96)
+        pool.map(_decode_all, [frames[:4], frames[4:8]])  # warm the pool
+        best: dict = {}
+
+        def keep(key, value):
+            best[key] = tuple(max(a, b) for a, b in zip(best.get(key, (0.0, 0.0)), value))
+
+        for _ in range(args.repeats):  # interleaved, best of N: the machine may be shared
+            keep(("decode", 1), decode_bound(frames, 1))
+            keep(("decode", 2), decode_bound(frames, 2, pool))
+            for mode in ("image", "clip"):
+                for w in (0, 1, 2):
+                    keep((mode, w), loader_fps(root, mode, w, args.batches, args.batch_size, args.frames))
+    figures = {}
+    print(f"{'mode':<6} {'workers':>7} {'loader fr/s':>12} {'decode fr/s':>12} {'ratio':>6}   (wall clock)")
+    for mode in ("image", "clip"):
+        for w in (1, 2):
+            fps, ref = best[(mode, w)][0], best[("decode", w)][0]
+            figures[f"{mode}_{w}w_vs_decode"] = round(fps / ref, 3)
+            print(f"{mode:<6} {w:>7} {fps:>12.1f} {ref:>12.1f} {fps / ref:>6.2f}")
+    print(f"{'mode':<6} {'':>7} {'loader fr/cpu-s':>16} {'decode fr/cpu-s':>16} {'ratio':>6}   (one process, CPU time)")
+    for mode in ("image", "clip"):
+        cpu, ref = best[(mode, 0)][1], best[("decode", 1)][1]
+        figures[f"{mode}_per_worker_cpu_vs_decode"] = round(cpu / ref, 3)
+        print(f"{mode:<6} {'':>7} {cpu:>16.1f} {ref:>16.1f} {cpu / ref:>6.2f}")
+    figures.update({"decode_fps_1": round(best[("decode", 1)][0], 1), "decode_fps_2": round(best[("decode", 2)][0], 1)})
     print(json.dumps(figures))
     return 0
 

@@ -16,7 +16,9 @@ from gcrafter.models.unet import (
     tiny_unet_config,
     widen_conv_in,
 )
-from tests.unet_fixtures import write_released_unet
+from tests.unet_fixtures import one_thread, write_released_unet
+
+pytestmark = pytest.mark.usefixtures(one_thread.__name__)
 
 
 def _inputs(C: int, B: int = 2, T: int = 3, h: int = 8, w: int = 16, seed: int = 0):

@@ -7,6 +7,7 @@ import json
 import math
 from pathlib import Path
 
+import pytest
 import torch
 from diffusers import UNetSpatioTemporalConditionModel
 
@@ -104,3 +105,12 @@ def tiny_batch(B: int = 1, T: int = 2, H: int = 16, W: int = 32, seed: int = 0, 
         nfy = (H - 1) / (2 * batch["K"][..., 1] * 1.05)
         batch["prior_nf"] = torch.stack([nfx, nfy], dim=-1)  # [B, T, 2]
     return batch
+
+
+@pytest.fixture(autouse=False)
+def one_thread():
+    """Run a test single-threaded (tiny models: thread start-up and contention cost more than they save)."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)

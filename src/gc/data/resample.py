@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
-import torch
 
 from gcrafter.geometry import CoverCrop, cover_crop_params
 
@@ -74,5 +73,13 @@ def resample_rgb(rgb: np.ndarray, crop: CoverCrop) -> np.ndarray:
 
 
 def crop_intrinsics_np(K: np.ndarray, crop: CoverCrop) -> np.ndarray:
-    """``K [..., 4]`` of the input -> ``K`` of the output (float64), via ``CoverCrop.apply_to_intrinsics``."""
-    return crop.apply_to_intrinsics(torch.as_tensor(np.asarray(K, dtype=np.float64))).numpy()
+    """``K [..., 4]`` of the input -> ``K`` of the output (float64).
+
+    The numpy form of ``CoverCrop.apply_to_intrinsics`` (``resize_intrinsics`` then ``crop_intrinsics``),
+    without the per-call cost of small torch ops: ``f' = f * s``, ``c' = (c + 0.5) * s - 0.5 - offset``.
+    """
+    K = np.asarray(K, dtype=np.float64)
+    sx, sy = crop.scale_x, crop.scale_y
+    scale = np.array([sx, sy, sx, sy])
+    shift = np.array([0.0, 0.0, 0.5 * sx - 0.5 - crop.x0, 0.5 * sy - 0.5 - crop.y0])
+    return K * scale + shift

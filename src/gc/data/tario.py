@@ -34,13 +34,6 @@ def _octal(raw: bytes) -> int:
     return int(text, 8) if text else 0
 
 
-def _read_exact(stream, n: int, what: str) -> bytes:
-    data = stream.read(n)
-    if len(data) != n:
-        raise TarFormatError(f"archive truncated inside {what} ({len(data)} of {n} bytes)")
-    return data
-
-
 def _pax_path(data: bytes) -> str | None:
     """The ``path`` record of a PAX extended header, if any."""
     pos, path = 0, None
@@ -55,23 +48,27 @@ def _pax_path(data: bytes) -> str | None:
 
 
 def iter_tar_members(stream) -> Iterator[tuple[str, bytes]]:
-    """``(name, data)`` of the regular files of a tar stream, in archive order."""
+    """``(name, data)`` of the regular files of a tar stream, in archive order (one loop, few calls: this
+    runs for every member of every shard)."""
+    read = stream.read
     long_name: str | None = None
     while True:
-        header = stream.read(_BLOCK)
-        if not header or header == _ZERO:
+        header = read(_BLOCK)
+        if len(header) != _BLOCK or header == _ZERO:
+            if header and header != _ZERO:
+                raise TarFormatError(f"archive truncated inside a header ({len(header)} bytes)")
             return
-        if len(header) != _BLOCK:
-            raise TarFormatError(f"archive truncated inside a header ({len(header)} bytes)")
         stored = _octal(header[148:156])
-        actual = sum(header) - sum(header[148:156]) + 8 * 32
-        if stored != actual:
-            raise TarFormatError(f"tar header checksum mismatch ({stored} != {actual}); the shard is corrupt")
+        if stored != sum(header) - sum(header[148:156]) + 256:
+            raise TarFormatError("tar header checksum mismatch; the shard is corrupt")
         size = _octal(header[124:136])
+        padded = size + (-size) % _BLOCK
+        block = read(padded)
+        if len(block) != padded:
+            raise TarFormatError(f"archive truncated inside member {_field(header[:100])!r} "
+                                 f"({len(block)} of {padded} bytes)")
+        data = block[:size] if padded != size else block
         kind = header[156:157]
-        data = _read_exact(stream, size, f"member {_field(header[:100])!r}")
-        if size % _BLOCK:
-            _read_exact(stream, _BLOCK - size % _BLOCK, "member padding")
         if kind == b"x":
             long_name = _pax_path(data) or long_name
             continue
@@ -83,7 +80,7 @@ def iter_tar_members(stream) -> Iterator[tuple[str, bytes]]:
         name = long_name
         long_name = None
         if name is None:
-            name = _field(header[:100])
+            name = header[:100].split(b"\0", 1)[0].decode("utf-8", "surrogateescape")
             if header[257:262] == b"ustar" and header[345:346] != b"\0":
                 name = _field(header[345:500]) + "/" + name
         if kind in (b"0", b"\0", b"7"):

@@ -15,8 +15,6 @@ from __future__ import annotations
 
 import torch
 
-from gcrafter.geometry import lstsq_scale, lstsq_scale_shift
-
 __all__ = ["affine_depth_errors", "depth_frame_errors", "point_frame_errors", "point_map_errors"]
 
 DELTA_P = 0.25
@@ -43,26 +41,50 @@ def depth_frame_errors(depth: torch.Tensor, gt: torch.Tensor, mask: torch.Tensor
     return _frame_mean(rel, mask), _frame_mean((ratio < DELTA_D).to(rel.dtype), mask)
 
 
+def _weight(gt_z: torch.Tensor, use_weight: bool) -> torch.Tensor | None:
+    """Released alignment weight ``1 / (z_gt + 1e-6)`` (``[..., H, W, 1]``) or None."""
+    return 1.0 / (gt_z[..., None] + 1e-6) if use_weight else None
+
+
+def _video_scale(pred: torch.Tensor, gt: torch.Tensor, mask: torch.Tensor, coords: slice, use_weight: bool):
+    """One least-squares scale over ``coords`` of all valid pixels of a video, accumulated frame by frame.
+
+    Frame-sized float64 temporaries only, so a 110-frame 1080p clip costs a few frames of memory.
+    """
+    num = torch.zeros((), dtype=torch.float64)
+    den = torch.zeros((), dtype=torch.float64)
+    for t in range(pred.shape[0]):
+        p, g = pred[t, ..., coords].double(), gt[t, ..., coords].double()  # [H, W, C]
+        w = mask[t, ..., None].double()  # [H, W, 1]
+        weight = _weight(gt[t, ..., 2].double(), use_weight)
+        if weight is not None:
+            w = w * weight**2
+        num += (w * p * g).sum()
+        den += (w * p * p).sum()
+    return num / den if den > 0 else torch.ones((), dtype=torch.float64)
+
+
 def point_map_errors(
     pred: torch.Tensor, gt: torch.Tensor, mask: torch.Tensor, use_weight: bool = False
 ) -> dict[str, torch.Tensor]:
     """Released point protocol for one video.
 
-    ``pred``, ``gt``: ``[T, H, W, 3]``; ``mask [T, H, W]`` (GT validity; the predicted mask is ignored, as
-    released). Returns per-frame ``rel_p, delta_p, rel_d, delta_d`` ``[T]``, ``valid [T]`` (frames with a
-    valid pixel) and the two fitted scales. Computed in float64.
+    ``pred``, ``gt``: ``[T, H, W, 3]`` (any float dtype, any device); ``mask [T, H, W]`` (GT validity; the
+    predicted mask is ignored, as released). Returns per-frame ``rel_p, delta_p, rel_d, delta_d`` ``[T]``
+    (float64), ``valid [T]`` (frames with a valid pixel) and the two fitted scales. Sums are float64 and
+    memory stays at a few frames whatever the clip length.
     """
-    pred, gt = pred.double(), gt.double()
     mask = mask.bool() & torch.isfinite(gt).all(-1) & torch.isfinite(pred).all(-1)
-    weight = 1.0 / (gt[..., 2:3] + 1e-6) if use_weight else None  # [T, H, W, 1]
-    scale_p = lstsq_scale(pred, gt, mask[..., None], weight)
-    rel_p, delta_p = point_frame_errors(pred * scale_p, gt, mask)
-    scale_d = lstsq_scale(pred[..., 2:3], gt[..., 2:3], mask[..., None], weight)
-    rel_d, delta_d = depth_frame_errors(pred[..., 2] * scale_d, gt[..., 2], mask)
-    return {
-        "rel_p": rel_p, "delta_p": delta_p, "rel_d": rel_d, "delta_d": delta_d,
-        "valid": mask.flatten(1).any(1), "scale_p": scale_p, "scale_d": scale_d,
-    }
+    scale_p = _video_scale(pred, gt, mask, slice(0, 3), use_weight)
+    scale_d = _video_scale(pred, gt, mask, slice(2, 3), use_weight)
+    out = {k: torch.zeros(pred.shape[0], dtype=torch.float64) for k in ("rel_p", "delta_p", "rel_d", "delta_d")}
+    for t in range(pred.shape[0]):
+        p, g, m = pred[t : t + 1].double(), gt[t : t + 1].double(), mask[t : t + 1]
+        rp, dp = point_frame_errors(p * scale_p.to(p.device), g, m)
+        rd, dd = depth_frame_errors(p[..., 2] * scale_d.to(p.device), g[..., 2], m)
+        out["rel_p"][t], out["delta_p"][t], out["rel_d"][t], out["delta_d"][t] = rp[0], dp[0], rd[0], dd[0]
+    out.update(valid=mask.flatten(1).any(1).cpu(), scale_p=scale_p, scale_d=scale_d)
+    return out
 
 
 def affine_depth_errors(
@@ -83,19 +105,29 @@ def affine_depth_errors(
     """
     if space not in ("depth", "disparity"):
         raise ValueError(f"space must be 'depth' or 'disparity', got {space!r}")
-    pred, gt_depth = pred.double(), gt_depth.double()
     mask = mask.bool() & (gt_depth > 1e-3) & (gt_depth < max_depth) & torch.isfinite(pred)
     T = pred.shape[0]
     if int(mask.sum()) < min_pixels:
         zeros = pred.new_zeros(T)
         return {"rel_d": zeros, "delta_d": zeros, "valid": torch.ones(T, dtype=torch.bool), "degenerate": True}
-    if space == "disparity":
-        disp = pred.clamp_min(1e-3)
-        s, t = lstsq_scale_shift(disp, 1.0 / (gt_depth + 1e-7), mask)
-        depth = (1.0 / (disp * s + t).clamp_min(1e-3)).clamp(1e-3, max_depth)
-    else:
-        weight = 1.0 / (gt_depth + 1e-6) if use_weight else None
-        s, t = lstsq_scale_shift(pred, gt_depth, mask, weight)
-        depth = (pred * s + t).clamp(1e-3, max_depth)
-    rel_d, delta_d = depth_frame_errors(depth, gt_depth, mask)
-    return {"rel_d": rel_d, "delta_d": delta_d, "valid": mask.flatten(1).any(1), "degenerate": False}
+    disparity = space == "disparity"
+    sums = torch.zeros(5, dtype=torch.float64)  # per-frame accumulation of the 2x2 normal equations
+    for i in range(T):
+        x = pred[i].clamp_min(1e-3) if disparity else pred[i]
+        y = 1.0 / (gt_depth[i] + 1e-7) if disparity else gt_depth[i]
+        w = mask[i].double()
+        if use_weight and not disparity:
+            w = w / (gt_depth[i] + 1e-6) ** 2
+        sums += torch.stack([(w * x * x).sum(), (w * x).sum(), w.sum(), (w * x * y).sum(), (w * y).sum()])
+    a, b, c, d, e = sums
+    det = a * c - b * b
+    s, t = ((c * d - b * e) / det, (a * e - b * d) / det) if det.abs() > 1e-12 * (a * c).abs() else (1.0, 0.0)
+    rel_d, delta_d = torch.zeros(T, dtype=torch.float64), torch.zeros(T, dtype=torch.float64)
+    for i in range(T):
+        if disparity:
+            depth = (1.0 / (pred[i].clamp_min(1e-3) * s + t).clamp_min(1e-3)).clamp(1e-3, max_depth)
+        else:
+            depth = (pred[i] * s + t).clamp(1e-3, max_depth)
+        r, dl = depth_frame_errors(depth[None], gt_depth[i : i + 1], mask[i : i + 1])
+        rel_d[i], delta_d[i] = r[0], dl[0]
+    return {"rel_d": rel_d, "delta_d": delta_d, "valid": mask.flatten(1).any(1).cpu(), "degenerate": False}
