@@ -16,7 +16,7 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf, open_dict
 
-from gcrafter.config_checks import validate_config
+from gcrafter.config_checks import ConfigError, validate_config
 from gcrafter.hydra_glue import instantiate_group
 from gcrafter.runs import EXPORT_DIR, read_run_info, resolve_init_from, resume_checkpoint, write_run_info
 
@@ -41,7 +41,10 @@ def train(cfg: DictConfig) -> dict:
     if previous.get("status") == "finished":  # a re-launched sweep skips the runs it already finished
         log.info("%s already finished (run.json); skipping", run_dir)
         return previous.get("metrics", {})
-    init_from = resolve_init_from(cfg.init_from, Path(cfg.paths.output_root), cfg.stage.previous, cfg.preset_name)
+    try:
+        init_from = resolve_init_from(cfg.init_from, Path(cfg.paths.output_root), cfg.stage.previous, cfg.preset_name)
+    except FileNotFoundError as err:  # the predecessor stage is missing: name the key
+        raise ConfigError(str(err)) from err
     # resume=RUN_DIR, or an interrupted run re-launched into its own directory (sweeps, requeued jobs)
     ckpt_path = resume_checkpoint(cfg.resume or (str(run_dir) if (run_dir / "checkpoints/last.ckpt").is_file() else None))
     L.seed_everything(cfg.seed, workers=True)

@@ -24,7 +24,7 @@ resume: null
 
 # Filled by the experiment: what the stage is and how long it trains, for the full and the quickstart preset.
 stage:
-  name: ???
+  name: no_experiment   # set by the experiment
   previous: null
   max_steps: ???
   batch_size: ???

@@ -112,6 +112,18 @@ def add_prior(sample: dict, prior, model_name: str, device: str, seed: int) -> d
     return out
 
 
+def strip_prior(sample: dict) -> dict:
+    """The sample without prior members and ``meta.prior`` (a failed recomputation leaves no stale prior)."""
+    out = {k: v for k, v in sample.items() if not k.endswith(".prior.png")}
+    try:
+        meta = json.loads(sample["meta.json"])
+    except (KeyError, ValueError):
+        return out  # an undecodable meta.json stays as it is (the loader counts it)
+    if meta.pop("prior", None) is not None:
+        out["meta.json"] = json.dumps(meta, sort_keys=True, separators=(",", ":")).encode("utf-8")
+    return out
+
+
 def _has_prior(sample: dict, model_name: str) -> bool:
     try:
         meta = json.loads(sample["meta.json"])
@@ -149,6 +161,7 @@ def process_shard(path: Path, prior, model_name: str, args: argparse.Namespace, 
                 reason = type(exc).__name__
                 skipped[reason] = skipped.get(reason, 0) + 1
                 log.warning("%s: %s: no prior written (%s)", path.name, s.get("__key__"), exc)
+                clean = strip_prior(clean)
             writer.write(clean, _frames(s))
             bar.update(1)
     return done

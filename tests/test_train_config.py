@@ -35,7 +35,11 @@ def test_experiment_composes(experiment, preset, tmp_path):
     assert cfg.stage.name == experiment
     assert cfg.preset_name == preset
     assert "_target_" in cfg.model and "_target_" in cfg.data and "_target_" in cfg.trainer
-    validate_config(cfg)
+    if preset == "quickstart":
+        validate_config(cfg)
+    else:  # the full preset needs local pretrained folders
+        with pytest.raises(ConfigError, match="svd.dir"):
+            validate_config(cfg)
     # the run directory is unique per launch (microseconds) and sits under the stage's folder
     assert "%f" in OmegaConf.to_container(cfg.hydra.run, resolve=False)["dir"]
     if preset == "quickstart":
@@ -49,9 +53,21 @@ def test_no_experiment_is_a_clear_error(tmp_path):
         validate_config(cfg)
 
 
-def test_bad_frames_name_the_key(tmp_path):
-    cfg = compose_train(["+experiment=vae_stage2", "stage.frames=[4,2]", f"paths.root_dir={tmp_path}"])
-    with pytest.raises(ConfigError, match="stage.frames"):
+@pytest.mark.parametrize(("override", "key"), [
+    ("stage.frames=[4,2]", "stage.frames"),
+    ("stage.quickstart.frames=[1,200]", "stage.quickstart.frames"),
+    ("stage.batch_size=0", "stage.batch_size"),
+    ("data.resolution=[60,128]", "data.resolution"),
+])
+def test_bad_configs_name_the_key(override, key, tmp_path):
+    cfg = compose_train(["+experiment=vae_stage2", "preset=quickstart", override, f"paths.root_dir={tmp_path}"])
+    with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+        validate_config(cfg)
+
+
+def test_full_preset_checks_svd_folder(tmp_path):
+    cfg = compose_train(["+experiment=vae_stage1", f"svd.dir={tmp_path}/nope", f"paths.root_dir={tmp_path}"])
+    with pytest.raises(ConfigError, match="vae/"):
         validate_config(cfg)
 
 

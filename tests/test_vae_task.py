@@ -98,6 +98,7 @@ def test_export_is_the_released_layout_and_reloads(tmp_path):
 
 class _Trainer:
     world_size = 1
+    global_step = 0
 
 
 def test_non_finite_batches_are_skipped_counted_and_limited():
@@ -114,8 +115,9 @@ def test_non_finite_batches_are_skipped_counted_and_limited():
 
 
 def _fit(task, dm, tmp_path, **kw):
-    trainer = L.Trainer(accelerator="cpu", fast_dev_run=True, logger=L.pytorch.loggers.TensorBoardLogger(tmp_path),
-                        enable_progress_bar=False, enable_model_summary=False,
+    trainer = L.Trainer(accelerator="cpu", max_steps=1, limit_val_batches=1, val_check_interval=1,
+                        num_sanity_val_steps=0, logger=L.pytorch.loggers.TensorBoardLogger(tmp_path),
+                        enable_checkpointing=False, enable_progress_bar=False, enable_model_summary=False,
                         callbacks=[PointMapVisualizer(every_n_steps=1)], **kw)
     trainer.fit(task, datamodule=dm)
     return trainer

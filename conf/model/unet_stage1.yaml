@@ -12,7 +12,7 @@ p_std: 1.6
 val_steps: 5                   # Euler steps of the validation sampler (SVD Karras sigmas)
 gradient_checkpointing: false
 chunk_size: 16                 # frames per chunk of the frozen encoders
-robust_disparity: false        # make_targets disparity normalisation (must match the VAE's training)
+robust_disparity: ${data.robust_disparity}   # make_targets disparity normalisation when the batch has no targets
 max_skipped_batches: 100
 optimizer:
   _target_: torch.optim.AdamW

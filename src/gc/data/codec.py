@@ -104,10 +104,11 @@ def encode_depth(depth: np.ndarray, mask: np.ndarray, dmin: float, dmax: float) 
 def depth_lut(dmin: float, dmax: float) -> np.ndarray:
     """Code -> depth table ``[65536]`` float32 (``lut[0] = 0``): decoding is ``lut[codes]``."""
     ratio = _log_ratio(dmin, dmax)
-    q = np.arange(MAX_CODE + 1, dtype=np.float64)
-    lut = dmin * np.exp((q - 1.0) / (MAX_CODE - 1) * ratio)
+    exponent = (np.arange(MAX_CODE + 1, dtype=np.float64) - 1.0) * (ratio / (MAX_CODE - 1))
+    lut = np.exp(exponent.astype(np.float32))  # float32 exp (SIMD): relative error ~1e-6, far below the step
+    lut *= np.float32(dmin)
     lut[0] = 0.0
-    return lut.astype(np.float32)
+    return lut
 
 
 def decode_depth(codes: np.ndarray, dmin: float, dmax: float) -> np.ndarray:

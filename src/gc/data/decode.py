@@ -19,6 +19,7 @@ from gcrafter.geometry import CoverCrop
 
 from .codec import CorruptMember, decode_depth_png, decode_meta, decode_rgb_jpeg, depth_lut, member
 from .resample import crop_intrinsics_np, is_identity, nearest_indices, resample_rgb, zoom_crop
+from .tario import member_bytes
 
 __all__ = ["FLOAT16_MAX", "BatchBuffer", "clip_start", "decode_into", "decode_window", "has_priors", "sample_meta"]
 
@@ -32,7 +33,8 @@ def sample_meta(sample: dict) -> dict:
     if meta is None:
         if "meta.json" not in sample:
             raise CorruptMember(f"{sample.get('__key__')}: no meta.json member")
-        meta = decode_meta(sample["meta.json"], f"{sample.get('__url__', '?')}:{sample.get('__key__')}/meta.json")
+        where = f"{sample.get('__url__', '?')}:{sample.get('__key__')}/meta.json"
+        meta = decode_meta(member_bytes(sample["meta.json"]), where)
         sample["_meta"] = meta
     return meta
 
@@ -61,7 +63,7 @@ def _lut(sample: dict, which: str, depth_range) -> np.ndarray:
 
 def _member(sample: dict, name: str) -> bytes:
     try:
-        return sample[name]
+        return member_bytes(sample[name])
     except KeyError:
         raise CorruptMember(f"{sample.get('__key__')}: member {name!r} missing") from None
 

@@ -122,7 +122,9 @@ class PointMapVAE(ModelMixin, ConfigMixin):
         if z.shape[0] % num_frames:
             raise ValueError(f"PointMapVAE.decode: {z.shape[0]} latents are not a multiple of num_frames={num_frames}")
         image_only_indicator = torch.zeros(z.shape[0] // num_frames, num_frames, dtype=z.dtype, device=z.device)
-        return self.decoder(z, image_only_indicator=image_only_indicator, num_frames=num_frames)
+        # contiguous: a channels-last latent (e.g. a chunk of the SVD posterior) crashes torch's CPU conv backward
+        # when conv_in's weight is frozen (stage 2)
+        return self.decoder(z.contiguous(), image_only_indicator=image_only_indicator, num_frames=num_frames)
 
     def forward(self, x: torch.Tensor, latent_dist: DiagonalGaussianDistribution, num_frames: int) -> list[torch.Tensor]:
         """``decode(encode(x, latent_dist).mode(), num_frames)``."""

@@ -48,13 +48,19 @@ class PriorMaps:
     """Encoder inputs of the point-map VAE for a chunk of frames (processing or input resolution).
 
     ``disparity [T, H, W]`` in [-1, 1]; ``mask [T, H, W]`` in {-1, +1} (blended after a bilinear resize);
-    ``log_z [T, H, W]`` (0 where invalid); ``nf [T, 2, H, W]`` the (constant) ``(nfx, nfy)`` maps.
+    ``log_z [T, H, W]`` (0 where invalid); ``intrinsic [T, 4, H, W]`` the (constant) ``(ncx, ncy, nfx, nfy)``
+    maps, kept whole and in the released memory layout (a permuted view) so that resizing it is bit-exact.
     """
 
     disparity: torch.Tensor
     mask: torch.Tensor
     log_z: torch.Tensor
-    nf: torch.Tensor
+    intrinsic: torch.Tensor
+
+    @property
+    def nf(self) -> torch.Tensor:
+        """``(nfx, nfy)`` maps ``[T, 2, H, W]``."""
+        return self.intrinsic[:, 2:4]
 
     @property
     def imap(self) -> torch.Tensor:
@@ -199,7 +205,7 @@ def apply_prior_stats(points: torch.Tensor, mask: torch.Tensor, stats: PriorStat
     xy = pts[..., :2] / (pts[..., 2:3] + 1e-7)  # [n, H, W, 2]
     log_z = torch.log(pts[..., 2] + 1e-7) * valid  # [n, H, W]
     intr = intrinsic_map_from_xy(xy).permute(0, 3, 1, 2)  # [n, 4, H, W]
-    return PriorMaps(disp, mask_pm, log_z, intr[:, 2:4])
+    return PriorMaps(disp, mask_pm, log_z, intr)
 
 
 def postprocess_prior(points: torch.Tensor, mask: torch.Tensor) -> PriorMaps:
@@ -217,6 +223,6 @@ def resize_prior_maps(maps: PriorMaps, height: int, width: int) -> PriorMaps:
     disp = bil(maps.disparity.unsqueeze(1)).squeeze(1)  # [n, h, w]
     mask = bil(maps.mask.unsqueeze(1)).squeeze(1)
     log_z = bil(maps.log_z.unsqueeze(1).clamp_max(10).exp()).log().squeeze(1)
-    nf = bil(maps.nf)  # [n, 2, h, w]
-    return PriorMaps(disp, mask, log_z, nf)
+    intr = bil(maps.intrinsic)  # [n, 4, h, w]
+    return PriorMaps(disp, mask, log_z, intr)
 

@@ -10,6 +10,7 @@ import torch
 
 __all__ = [
     "axis_angle_to_matrix",
+    "rotate_axis_angle",
     "matrix_to_axis_angle",
     "rotation_6d_to_matrix",
     "matrix_to_rotation_6d",
@@ -29,20 +30,36 @@ def _skew(v: torch.Tensor) -> torch.Tensor:
     return torch.stack([o, -z, y, z, o, -x, -y, x, o], -1).reshape(*v.shape[:-1], 3, 3)
 
 
-def axis_angle_to_matrix(w: torch.Tensor) -> torch.Tensor:
-    """Rodrigues: axis-angle ``w [..., 3]`` (radians) -> rotation matrices ``[..., 3, 3]``.
+def _rodrigues_coeffs(w: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``(theta^2, sin(theta)/theta, (1 - cos(theta))/theta^2)`` of ``w [..., 3]``, each ``[..., 1]``.
 
-    Uses Taylor expansions below ~1e-4 rad so the gradient at ``w = 0`` is finite.
+    Taylor expansions below ~1e-4 rad keep the values and gradients finite at ``w = 0``.
     """
-    theta2 = (w * w).sum(-1, keepdim=True)[..., None]  # [..., 1, 1]
+    theta2 = (w * w).sum(-1, keepdim=True)
     small = theta2 < 1e-8
     safe2 = torch.where(small, torch.ones_like(theta2), theta2)
     theta = torch.sqrt(safe2)
     a = torch.where(small, 1.0 - theta2 / 6.0, torch.sin(theta) / theta)
     b = torch.where(small, 0.5 - theta2 / 24.0, (1.0 - torch.cos(theta)) / safe2)
-    K = _skew(w)  # [..., 3, 3]
-    eye = torch.eye(3, dtype=w.dtype, device=w.device).expand_as(K)
-    return eye + a * K + b * (K @ K)
+    return theta2, a, b
+
+
+def axis_angle_to_matrix(w: torch.Tensor) -> torch.Tensor:
+    """Rodrigues: axis-angle ``w [..., 3]`` (radians) -> rotation matrices ``[..., 3, 3]``.
+
+    ``R = I + a [w]x + b (w w^T - theta^2 I)``, written element-wise (no batched matmuls).
+    """
+    theta2, a, b = _rodrigues_coeffs(w)
+    a, b, theta2 = a[..., None], b[..., None], theta2[..., None]  # [..., 1, 1]
+    eye = torch.eye(3, dtype=w.dtype, device=w.device)
+    return eye + a * _skew(w) + b * (w[..., :, None] * w[..., None, :] - theta2 * eye)
+
+
+def rotate_axis_angle(w: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """Rotate vectors ``v [..., 3]`` by axis-angle ``w [..., 3]``: ``v + a w x v + b w x (w x v)``."""
+    _, a, b = _rodrigues_coeffs(w)
+    wv = torch.cross(w, v, dim=-1)
+    return v + a * wv + b * torch.cross(w, wv, dim=-1)
 
 
 def matrix_to_axis_angle(R: torch.Tensor) -> torch.Tensor:

@@ -96,7 +96,7 @@ class TrainTask(L.LightningModule):
         """
         if bool(torch.isfinite(loss)):
             return loss
-        self._count_skipped(f"non-finite loss {float(loss)}")
+        self._count_skipped(f"non-finite loss {float(loss.detach())}")
         self._loss_skipped = True
         self.log("train/skipped_batches", float(self.skipped_batches), on_step=True, rank_zero_only=True)
         return loss if self.trainer.world_size > 1 else None

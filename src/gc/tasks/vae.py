@@ -176,7 +176,7 @@ class PointMapVAETask(TrainTask):
         ``z [B*T, c, h, w]`` (unscaled latent) and, with L_identity, ``svd_decoded [B,T,3,H,W]``."""
         disp = targets["disp"]  # [B, T, H, W]
         B, T = disp.shape[:2]
-        disp3 = disp.flatten(0, 1)[:, None].expand(-1, 3, -1, -1)  # [B*T, 3, H, W]
+        disp3 = disp.flatten(0, 1)[:, None].expand(-1, 3, -1, -1).contiguous()  # [B*T, 3, H, W]
         with torch.no_grad():
             posterior = self.svd_vae.encode(disp3).latent_dist
         x = targets["vae_input"].flatten(0, 1)  # [B*T, C+2, H, W]

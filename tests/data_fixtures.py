@@ -1,0 +1,87 @@
+"""Test helpers of the training-data area: a tiny in-memory reader and shard-set builders."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from data_prep.build import BuildOptions, build
+from data_prep.readers.base import CorruptFrame, RawFrame, Reader, SequenceRef
+
+__all__ = ["FakeReader", "build_fake", "fake_depth", "fake_K"]
+
+
+def fake_K(height: int, width: int) -> np.ndarray:
+    """Intrinsics of the fake camera (slightly off-centre principal point)."""
+    return np.array([0.8 * width, 0.8 * width, (width - 1) / 2 + 1.5, (height - 1) / 2 - 1.0])
+
+
+def fake_depth(seq: int, frame: int, height: int, width: int) -> np.ndarray:
+    """A smooth, frame-dependent depth map in metres (0.5-20 m), float32 ``[H, W]``."""
+    v, u = np.mgrid[0:height, 0:width].astype(np.float64)
+    z = 2.0 + seq + 0.1 * frame + 6.0 * u / width + 3.0 * (v / height) ** 2
+    return z.astype(np.float32)
+
+
+class FakeReader(Reader):
+    """``n_seq`` sequences of ``n_frames`` frames at ``height x width``.
+
+    ``corrupt``: ``{(seq, frame): exception}`` raised by ``load_frame``; ``empty``: frames with no valid pixel;
+    ``interrupt_at``: a ``(seq, frame)`` that raises ``KeyboardInterrupt`` (a killed build).
+    The top-left 3x3 pixels of every frame are invalid (a hole), and so is the depth of frame pixels whose
+    ``(u + v) % 7 == 0`` (sparse holes).
+    """
+
+    name = "fake"
+    metric = True
+    video = True
+    layout = "<root>/fake.txt"
+
+    def __init__(self, root, split: str = "train", n_seq: int = 2, n_frames: int = 10, height: int = 30,
+                 width: int = 50, video: bool = True, corrupt=None, empty=(), interrupt_at=None) -> None:
+        super().__init__(root, split, n_seq=n_seq, n_frames=n_frames, height=height, width=width)
+        self.n_seq, self.n_frames, self.h, self.w = n_seq, n_frames, height, width
+        self.video = video
+        self.corrupt = dict(corrupt or {})
+        self.empty = set(empty)
+        self.interrupt_at = interrupt_at
+        self.options["video"] = video
+
+    def check_layout(self) -> None:
+        self.require(self.root / "fake.txt")
+
+    def sequences(self) -> list[SequenceRef]:
+        return [SequenceRef(f"seq.{i}", list(range(self.n_frames)), self.video, {"i": i}) for i in range(self.n_seq)]
+
+    def load_frame(self, seq: SequenceRef, frame_id) -> RawFrame:
+        i, f = seq.extra["i"], int(frame_id)
+        if (i, f) == self.interrupt_at:
+            raise KeyboardInterrupt("simulated kill")
+        if (i, f) in self.corrupt:
+            raise self.corrupt[(i, f)]
+        depth = fake_depth(i, f, self.h, self.w)
+        v, u = np.mgrid[0 : self.h, 0 : self.w]
+        mask = (u + v) % 7 != 0
+        mask[:3, :3] = False
+        if (i, f) in self.empty:
+            mask[:] = False
+        rgb = np.stack([(u * 5 + f) % 256, (v * 7 + i * 40) % 256, ((u + v) * 3) % 256], -1).astype(np.uint8)
+        return RawFrame(rgb=rgb, depth=depth, mask=mask, K=fake_K(self.h, self.w), frame_id=frame_id)
+
+
+def make_root(tmp: Path) -> Path:
+    root = tmp / "raw"
+    root.mkdir(parents=True, exist_ok=True)
+    (root / "fake.txt").write_text("fake dataset\n")
+    return root
+
+
+def build_fake(tmp: Path, out: Path | None = None, opts: BuildOptions | None = None, **reader_kw):
+    """Build shards of a :class:`FakeReader` into ``out`` (default ``tmp / "shards"``); returns the result."""
+    reader = FakeReader(make_root(tmp), **reader_kw)
+    opts = opts or BuildOptions(clip_len=4, height=16, width=32, shard_frames=8, progress=False)
+    return build(reader, out or tmp / "shards", opts)
+
+
+CorruptFrame = CorruptFrame  # re-exported for tests

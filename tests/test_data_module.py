@@ -1,0 +1,269 @@
+"""``gcrafter.data``: the training/validation streams and ``ShardDataModule`` (CPU, tiny shards)."""
+
+from __future__ import annotations
+
+import json
+import logging
+
+import numpy as np
+import pytest
+import torch
+import webdataset as wds
+
+from data_prep.build import BuildOptions
+from data_prep.shards.codec import decode_depth, decode_depth_png, encode_depth, encode_depth_png
+from data_prep.shards.writer import AtomicShardWriter
+from gcrafter.data.datamodule import ShardDataModule
+from gcrafter.data.pipeline import SKIPPED, split_urls
+from gcrafter.data.shards import ShardsNotFound, ensure_synthetic_shards
+from gcrafter.geometry import clip_scale, depth_to_points
+from tests.data_fixtures import build_fake
+
+CLIP = 4  # clip length of the fake shards
+
+
+@pytest.fixture(scope="module")
+def shards(tmp_path_factory):
+    """``fake``: 4 sequences x 8 frames at 16x32 in clips of 4 (4 shards); ``fakeval``: a val split too."""
+    tmp = tmp_path_factory.mktemp("data")
+    opts = BuildOptions(clip_len=CLIP, height=16, width=32, shard_frames=8, progress=False)
+    build_fake(tmp, out=tmp / "shards", opts=opts, n_seq=4, n_frames=8, height=24, width=40)
+    return tmp / "shards"
+
+
+def _stored(root, key):
+    """Stored depth ``[H, W]`` and ``K`` of the frame named by a batch key ``fake/<seq>/<pos>``."""
+    _, seq, pos = key.split("/")
+    pos = int(pos)
+    start = pos - pos % CLIP
+    urls = sorted(str(p) for p in (root / "fake").glob("train-*.tar"))
+    for s in wds.DataPipeline(wds.SimpleShardList(urls), wds.tarfile_to_samples()):
+        if s["__key__"] == f"{seq}/{start:06d}":
+            meta = json.loads(s["meta.json"])
+            i = pos - start
+            return decode_depth(decode_depth_png(s[f"{i:03d}.depth.png"]), *meta["depth_range"]), np.array(meta["K"][i])
+    raise KeyError(key)
+
+
+def _dm(root, **kw):
+    base = dict(root=str(root), datasets={"fake": 1.0}, batch_size=3, num_workers=0, epoch_batches=3,
+                shuffle_buffer=4, seed=0)
+    base.update(kw)
+    return ShardDataModule(**base)
+
+
+def _check_contract(b, B, T, h, w):
+    assert b["rgb"].dtype == torch.uint8 and b["rgb"].shape == (B, T, 3, h, w)
+    assert b["depth"].dtype == torch.float16 and b["depth"].shape == (B, T, h, w)
+    assert b["mask"].dtype == torch.bool and b["mask"].shape == (B, T, h, w)
+    assert b["K"].dtype == torch.float32 and b["K"].shape == (B, T, 4)
+    assert isinstance(b["key"], list) and len(b["key"]) == B and all(k.startswith("fake/seq_") for k in b["key"])
+    assert torch.equal(b["mask"], b["depth"] > 0)
+    mean = clip_scale(b["depth"].float(), b["mask"])  # [B] mean valid z per clip
+    torch.testing.assert_close(mean, torch.ones(B), atol=2e-3, rtol=0)
+
+
+def test_image_mode_contract_and_values(shards):
+    dm = _dm(shards)
+    loader = dm.train_dataloader()
+    assert len(loader) == 3
+    batches = list(loader)
+    assert len(batches) == 3
+    for b in batches:
+        _check_contract(b, 3, 1, 16, 32)
+        for i, key in enumerate(b["key"]):
+            z, K = _stored(shards, key)
+            d = b["depth"][i, 0].float().numpy()
+            valid = z > 0
+            assert (d > 0).tolist() == valid.tolist()
+            ratio = z[valid] / d[valid]  # one scale for the frame
+            np.testing.assert_allclose(ratio, ratio.mean(), rtol=2e-3)
+            np.testing.assert_allclose(b["K"][i, 0].numpy(), K, rtol=1e-6)
+
+
+def test_clip_mode_windows_share_T_and_scale(shards):
+    dm = _dm(shards, num_frames=(2, 4), epoch_batches=8)
+    seen = set()
+    for b in dm.train_dataloader():
+        B, T = b["depth"].shape[:2]
+        assert 2 <= T <= 4 and B == 3
+        seen.add(T)
+        _check_contract(b, 3, T, 16, 32)
+        for i, key in enumerate(b["key"]):
+            _, seq, start = key.split("/")
+            start = int(start)
+            assert start % CLIP + T <= CLIP  # the window stays inside one stored clip
+            ratios = []
+            for t in range(T):
+                z, _ = _stored(shards, f"fake/{seq}/{start + t:06d}")
+                d = b["depth"][i, t].float().numpy()
+                ratios.append(z[z > 0] / d[z > 0])
+            r = np.concatenate(ratios)
+            np.testing.assert_allclose(r, r.mean(), rtol=2e-3)  # one shared scale for all T frames
+    assert len(seen) > 1
+
+
+def test_augmentation_and_downscale_keep_geometry_exact(shards):
+    dm = _dm(shards, resolution=(8, 16), random_resize=(1.1, 1.8), epoch_batches=4)
+    for b in dm.train_dataloader():
+        _check_contract(b, 3, 1, 8, 16)
+        for i, key in enumerate(b["key"]):
+            z, K = _stored(shards, key)
+            Ka = b["K"][i, 0].double()
+            sx, sy = Ka[0].item() / K[0], Ka[1].item() / K[1]  # realised per-axis scales (sizes are rounded)
+            assert min(sx, sy) > 0.5 * 1.1 - 0.1 and abs(sx - sy) < 0.1  # 16x32 -> 8x16 is 0.5, zoom >= 1.1
+            # each output pixel looks along the ray of its continuous source position (exact K) ...
+            v, u = np.mgrid[0:8, 0:16].astype(np.float64)
+            uc = (u - Ka[2].item()) / Ka[0].item() * K[0] + K[2]
+            vc = (v - Ka[3].item()) / Ka[1].item() * K[1] + K[3]
+            # ... and holds the depth of the nearest source pixel
+            near = z[np.clip(np.floor(vc + 0.5).astype(int), 0, 15), np.clip(np.floor(uc + 0.5).astype(int), 0, 31)]
+            d = b["depth"][i, 0].double()
+            scale = near[near > 0].mean() / d[torch.from_numpy(near > 0)].mean().item()
+            np.testing.assert_allclose(d.numpy() * scale, near, rtol=3e-3, atol=1e-6)
+            # so depth_to_points of the augmented frame equals the source geometry mapped through the crop
+            P = depth_to_points(d * scale, Ka).numpy()
+            expect = np.stack([(uc - K[2]) / K[0] * near, (vc - K[3]) / K[1] * near, near], -1)
+            np.testing.assert_allclose(P, expect, rtol=3e-3, atol=1e-6)
+
+
+def _rewrite(root, fn):
+    """Rewrite every train shard of ``fake`` through ``fn(sample) -> sample`` (bytes members)."""
+    for path in sorted((root / "fake").glob("train-*.tar")):
+        samples = list(wds.DataPipeline(wds.SimpleShardList([str(path)]), wds.tarfile_to_samples()))
+        with AtomicShardWriter(path) as w:
+            for s in samples:
+                s = fn({k: v for k, v in s.items() if k != "__url__"})
+                w.write(s, json.loads(s["meta.json"])["frame_ids"].__len__())
+
+
+def test_priors_are_decoded_with_the_clip_scale(tmp_path):
+    opts = BuildOptions(clip_len=CLIP, height=16, width=32, shard_frames=8, progress=False)
+    build_fake(tmp_path, out=tmp_path / "s", opts=opts, n_seq=2, n_frames=4)
+
+    def add_prior(s):
+        meta = json.loads(s["meta.json"])
+        dmin, dmax = meta["depth_range"]
+        n = len(meta["frame_ids"])
+        for i in range(n):
+            z = decode_depth(decode_depth_png(s[f"{i:03d}.depth.png"]), dmin, dmax)
+            s[f"{i:03d}.prior.png"] = encode_depth_png(encode_depth(2 * z, z > 0, 2 * dmin, 2 * dmax))
+        meta["prior"] = {"depth_range": [2 * dmin, 2 * dmax], "nf": [[0.6, 0.3]] * n, "model": "test"}
+        s["meta.json"] = json.dumps(meta).encode()
+        return s
+
+    _rewrite(tmp_path / "s", add_prior)
+    b = next(iter(_dm(tmp_path / "s", num_frames=(2, 2)).train_dataloader()))
+    assert b["prior_depth"].dtype == torch.float16 and b["prior_depth"].shape == b["depth"].shape
+    assert b["prior_mask"].dtype == torch.bool and torch.equal(b["prior_mask"], b["mask"])
+    assert b["prior_nf"].dtype == torch.float32 and b["prior_nf"].shape == (3, 2, 2)
+    m = b["mask"]
+    ratio = b["prior_depth"][m].float() / b["depth"][m].float()
+    torch.testing.assert_close(ratio, torch.full_like(ratio, 2.0), rtol=2e-3, atol=0)  # same clip factor
+    # without augmentation or resize the normalised focal stays (up to the pixel-centre convention)
+    torch.testing.assert_close(b["prior_nf"], torch.tensor([0.6, 0.3]).expand(3, 2, 2), rtol=1e-6, atol=1e-6)
+    ignored = next(iter(_dm(tmp_path / "s", priors="ignore").train_dataloader()))
+    assert "prior_depth" not in ignored
+
+
+def test_corrupt_members_are_skipped_counted_and_logged(tmp_path, caplog):
+    opts = BuildOptions(clip_len=CLIP, height=16, width=32, shard_frames=8, progress=False)
+    build_fake(tmp_path, out=tmp_path / "s", opts=opts, n_seq=3, n_frames=8)
+
+    def damage(s):
+        if s["__key__"] == "seq_0/000000":
+            s["001.rgb.jpg"] = b"\xff\xd8 not really a jpeg"
+        if s["__key__"] == "seq_1/000004":
+            s["002.depth.png"] = s["002.depth.png"][:40]
+        return s
+
+    _rewrite(tmp_path / "s", damage)
+    truncated = tmp_path / "s" / "fake" / "train-000002.tar"
+    truncated.write_bytes(truncated.read_bytes()[:2000])
+    SKIPPED.reset()
+    with caplog.at_level(logging.WARNING, logger="gcrafter.data.pipeline"):
+        batches = list(_dm(tmp_path / "s", num_frames=(CLIP, CLIP), epoch_batches=12).train_dataloader())
+    assert len(batches) == 12
+    for b in batches:
+        assert "seq_0/000000" not in b["key"] and "seq_1/000004" not in b["key"]
+    assert SKIPPED.counts["CorruptMember"] >= 2
+    assert SKIPPED.counts["tar_error"] >= 1
+    assert "skipped sample" in caplog.text and "undecodable" in caplog.text
+
+
+def test_missing_or_empty_shard_dir_names_path_and_command(tmp_path):
+    with pytest.raises(ShardsNotFound, match=r"python -m data_prep synthetic --out") as exc:
+        _dm(tmp_path / "nowhere", datasets="synthetic").setup()
+    assert str(tmp_path / "nowhere" / "synthetic") in str(exc.value)
+    (tmp_path / "root" / "vkitti2").mkdir(parents=True)
+    with pytest.raises(ShardsNotFound, match="no train-\\*.tar shards") as exc:
+        _dm(tmp_path / "root", datasets="vkitti2").setup()
+    assert "python -m data_prep build vkitti2" in str(exc.value)
+
+
+def test_targets_are_made_after_transfer(shards):
+    dm = _dm(shards, num_frames=(2, 2), representation="cuboid")
+    b = dm.on_after_batch_transfer(next(iter(dm.train_dataloader())), 0)
+    t = b["targets"]
+    assert b["rgb"].is_contiguous()
+    assert t["pmap"].shape == (3, 2, 3, 16, 32) and t["vae_input"].shape == (3, 2, 5, 16, 32)
+    assert t["video"].dtype == torch.float32 and t["video"].min() >= -1 and t["video"].max() <= 1
+    dm2 = _dm(shards, num_frames=(2, 2))
+    t2 = dm2.on_after_batch_transfer(next(iter(dm2.train_dataloader())), 0)["targets"]
+    assert t2["pmap"].shape == (3, 2, 2, 16, 32)
+
+
+def test_validation_is_fixed_and_falls_back_to_train(shards):
+    dm = _dm(shards, num_frames=(1, 3), val_clips=3, val_batch_size=2)
+    a = list(dm.val_dataloader())
+    b = list(dm.val_dataloader())
+    assert [x["key"] for x in a] == [x["key"] for x in b] == [["fake/seq_0/000000", "fake/seq_0/000004"],
+                                                               ["fake/seq_1/000000"]]
+    assert a[0]["depth"].shape == (2, 3, 16, 32) and torch.equal(a[0]["depth"], b[0]["depth"])
+
+
+def test_streams_are_seeded_and_epochs_differ(shards):
+    keys = [[b["key"] for b in _dm(shards, epoch_batches=4).train_dataloader()] for _ in range(2)]
+    assert keys[0] == keys[1]  # same seed, same stream
+    loader = _dm(shards, epoch_batches=4).train_dataloader()
+    e1, e2 = [b["key"] for b in loader], [b["key"] for b in loader]
+    assert e1 != e2  # the next epoch draws new samples
+    assert [b["key"] for b in _dm(shards, epoch_batches=4, seed=1).train_dataloader()] != keys[0]
+
+
+def test_split_urls_is_disjoint_and_falls_back():
+    urls = tuple(f"s{i}" for i in range(8))
+    parts = [split_urls(urls, r, 2, w, 2) for r in range(2) for w in range(2)]
+    assert sorted(sum(map(list, parts), [])) == sorted(urls) and all(len(p) == 2 for p in parts)
+    assert split_urls(urls[:3], 1, 2, 1, 2) == ("s1",)  # fewer shards than ranks x workers: per rank
+    assert split_urls(urls[:1], 1, 2, 0, 1) == ("s0",)  # fewer than ranks: shared, independent seeds
+
+
+def test_worker_processes_deliver_batches(shards):
+    dm = _dm(shards, num_workers=2, epoch_batches=4, persistent_workers=False)
+    batches = list(dm.train_dataloader())
+    assert len(batches) == 4
+    _check_contract(batches[0], 3, 1, 16, 32)
+
+
+def test_ensure_synthetic_builds_once(tmp_path):
+    folder = ensure_synthetic_shards(tmp_path, sequences=1, frames=2, val_sequences=1, height=24, width=48)
+    stamp = {p.name: p.stat().st_mtime_ns for p in folder.glob("*.tar")}
+    assert sorted(stamp) == ["train-000000.tar", "val-000000.tar"]
+    ensure_synthetic_shards(tmp_path, sequences=1, frames=2, val_sequences=1, height=24, width=48)
+    assert {p.name: p.stat().st_mtime_ns for p in folder.glob("*.tar")} == stamp
+    dm = ShardDataModule(root=str(tmp_path), datasets={"synthetic": 1}, batch_size=2, num_workers=0,
+                         num_frames=(2, 2), epoch_batches=1, resolution=(12, 24))
+    b = next(iter(dm.train_dataloader()))
+    assert b["depth"].shape == (2, 2, 12, 24) and b["key"][0].startswith("synthetic/scene_0000/")
+
+
+def test_bad_arguments_name_the_key(shards):
+    with pytest.raises(ValueError, match="num_frames"):
+        _dm(shards, num_frames=(3, 2))
+    with pytest.raises(ValueError, match="representation"):
+        _dm(shards, representation="spherical")
+    with pytest.raises(ValueError, match="datasets.fake"):
+        _dm(shards, datasets={"fake": 0})
+    with pytest.raises(ValueError, match="random_resize"):
+        _dm(shards, random_resize=(0.5, 1.0)).train_dataloader()

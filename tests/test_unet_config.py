@@ -1,0 +1,67 @@
+"""UNet experiments, prior choices and the Table 5 sweep compose; the quickstart model config instantiates."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_dir
+from hydra.core.global_hydra import GlobalHydra
+from hydra.utils import instantiate
+from omegaconf import OmegaConf
+
+from gcrafter.models.priors import MoGePrior, SyntheticPrior
+from tests.unet_fixtures import one_thread, write_vae_export
+
+CONF = Path(__file__).resolve().parents[1] / "conf"
+
+
+def _compose(overrides: list[str], hydra: bool = False):
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        return compose(config_name="train", overrides=overrides, return_hydra_config=hydra)
+
+
+@pytest.mark.parametrize("stage", [1, 2])
+@pytest.mark.parametrize("preset", ["full", "quickstart"])
+def test_unet_experiments_compose(stage, preset, tmp_path):
+    cfg = _compose([f"+experiment=unet_stage{stage}", f"preset={preset}", f"paths.root_dir={tmp_path}"])
+    assert cfg.model._target_ == f"gcrafter.tasks.unet.UNetStage{stage}Task"
+    assert cfg.stage.previous == ("vae_stage2" if stage == 1 else "unet_stage1")
+    assert list(cfg.stage.frames) == ([1, 25] if stage == 1 else [1, 110])
+    assert cfg.stage.batch_size == 8 and cfg.model.optimizer.lr == 1e-5
+    assert cfg.model.gradient_checkpointing is (stage == 2)
+    assert cfg.prior.name == ("moge" if preset == "full" else "synthetic")
+    assert (cfg.unet.tiny is not None) is (preset == "quickstart")
+    assert OmegaConf.to_container(cfg.model.prior, resolve=True) == OmegaConf.to_container(cfg.prior, resolve=True)
+
+
+def test_prior_choices():
+    assert instantiate(_compose(["+experiment=unet_stage1", "prior=none"]).prior) is None
+    assert isinstance(instantiate(_compose(["+experiment=unet_stage1", "prior=synthetic"]).prior), SyntheticPrior)
+    moge = instantiate(_compose(["+experiment=unet_stage1", "prior.checkpoint=/w/moge.pt"]).prior)
+    assert isinstance(moge, MoGePrior) and moge.checkpoint == "/w/moge.pt" and moge.resolution_level == 9
+    custom = _compose(["+experiment=unet_stage1", "prior=custom", "prior._target_=gcrafter.models.priors.FlatPrior"])
+    assert instantiate(custom.prior).fov_x_deg == 60.0
+
+
+def test_table5_rows_compose():
+    base = ["+experiment=unet_stage1", "+sweep=unet_ablation", "vae_no_alignment=/runs/vae_r5"]
+    r1 = _compose(base + ["+unet_ablation=r1_no_alignment"])
+    assert r1.model.vae_from == "/runs/vae_r5" and r1.prior.name == "moge"
+    r2 = _compose(base + ["+unet_ablation=r2_no_prior"])
+    assert r2.prior.name == "none" and r2.model.vae_from is None
+    r3 = _compose(base + ["+unet_ablation=r3_full"], hydra=True)
+    assert r3.prior.name == "moge" and r3.unet_ablation_name == "r3_full"
+    assert r3.hydra.sweeper.params["+unet_ablation"] == "r1_no_alignment,r2_no_prior,r3_full"
+    s2 = _compose(["+experiment=unet_stage2", "+sweep=unet_ablation_stage2", "sweep_from=/runs/s1",
+                   "+unet_ablation=r2_no_prior"])
+    assert s2.init_from == "/runs/s1/r2_no_prior" and s2.model.vae_from is None and s2.prior.name == "none"
+
+
+@pytest.mark.usefixtures(one_thread.__name__)
+def test_quickstart_model_instantiates(tmp_path):
+    cfg = _compose(["+experiment=unet_stage1", "preset=quickstart", f"paths.root_dir={tmp_path}"])
+    task = instantiate(cfg.model, init_from=str(write_vae_export(tmp_path / "vae")))
+    assert task.unet.config.in_channels == 12 and task.unet.config.cross_attention_dim == 32
+    assert isinstance(task.prior, SyntheticPrior)

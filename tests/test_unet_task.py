@@ -1,0 +1,112 @@
+"""UNet training stages: fast_dev_run of both variants, stage 2 freezing, export layout, prior sources."""
+
+from __future__ import annotations
+
+import json
+
+import lightning as L
+import pytest
+import torch
+from torch.utils.data import DataLoader
+
+from gcrafter.data.targets import make_targets
+from gcrafter.models.priors import get_prior
+from gcrafter.models.unet import is_temporal_parameter
+from gcrafter.tasks.unet import UNetStage1Task, UNetStage2Task
+from gcrafter.tasks.unet_inputs import make_unet_inputs
+from tests.unet_fixtures import TINY_SVD, TINY_UNET, adamw, one_thread, tiny_batch, write_vae_export
+
+pytestmark = pytest.mark.usefixtures(one_thread.__name__)
+
+
+def _task(cls, init_from, variant="diff", prior="synthetic", **kw):
+    torch.manual_seed(0)
+    return cls(svd=TINY_SVD, unet=TINY_UNET, prior=get_prior(prior), optimizer=adamw(), variant=variant,
+               init_from=str(init_from), **kw)
+
+
+def _trainer(tmp_path, **kw):
+    return L.Trainer(accelerator="cpu", devices=1, logger=False, enable_checkpointing=False,
+                     enable_progress_bar=False, enable_model_summary=False, default_root_dir=tmp_path, **kw)
+
+
+def _loader(batches):
+    return DataLoader(batches, batch_size=None)
+
+
+@pytest.mark.parametrize("variant", ["diff", "determ"])
+def test_fast_dev_run_and_export(tmp_path, variant):
+    vae = write_vae_export(tmp_path / "vae")
+    task = _task(UNetStage1Task, vae, variant)
+    assert task.unet.config.in_channels == (12 if variant == "diff" else 8)
+    batches = [tiny_batch(B=2, T=2, seed=0)]
+    _trainer(tmp_path, fast_dev_run=True).fit(task, _loader(batches), _loader(batches))
+    assert task.latest_visuals["pred_points"].shape == (2, 16, 32, 3)
+    out = tmp_path / "export"
+    task.export(out)
+    unet_dir = out / f"unet_{variant}"
+    assert json.loads((unet_dir / "config.json").read_text())["_class_name"] == "UNetSpatioTemporalConditionModelVid2vid"
+    assert (out / "point_map_vae" / "config.json").is_file()
+    for sub in ("vae", "image_encoder", "feature_extractor", "scheduler"):
+        assert (out / "svd" / sub).is_dir()  # tiny SVD components travel with the export
+    # stage 2 starts from this export: same UNet, same point-map VAE, same frozen SVD VAE
+    task2 = _task(UNetStage2Task, out, variant)
+    for k, v in task.unet.state_dict().items():
+        assert torch.equal(v, task2.unet.state_dict()[k]), k
+    for k, v in task.svd_vae.state_dict().items():
+        assert torch.equal(v, task2.svd_vae.state_dict()[k]), k
+    assert task2.unet.gradient_checkpointing is False  # only with model.gradient_checkpointing=true
+
+
+def test_stage2_updates_temporal_parameters_only(tmp_path):
+    vae = write_vae_export(tmp_path / "vae")
+    stage1 = _task(UNetStage1Task, vae)
+    stage1.export(tmp_path / "s1")
+    task = _task(UNetStage2Task, tmp_path / "s1", gradient_checkpointing=True)
+    assert task.unet.gradient_checkpointing
+    trainable = {n for n, p in task.unet.named_parameters() if p.requires_grad}
+    assert trainable and all(is_temporal_parameter(n) for n in trainable)
+    before = {n: p.detach().clone() for n, p in task.named_parameters()}
+    batches = [tiny_batch(B=1, T=3, seed=s) for s in range(2)]
+    _trainer(tmp_path, max_steps=2, limit_val_batches=0).fit(task, _loader(batches))
+    changed = {n for n, p in task.named_parameters() if not torch.equal(p.detach(), before[n])}
+    assert changed, "no parameter moved"
+    assert all(n.startswith("unet.") and is_temporal_parameter(n[len("unet."):]) for n in changed), \
+        sorted(n for n in changed if not is_temporal_parameter(n))[:5]
+
+
+def test_stage2_needs_a_stage1_export(tmp_path):
+    vae = write_vae_export(tmp_path / "vae")
+    with pytest.raises(FileNotFoundError, match="unet_diff/"):
+        _task(UNetStage2Task, vae)
+    _task(UNetStage1Task, vae, prior="none").export(tmp_path / "s1")  # an 8-channel (no-prior) UNet
+    with pytest.raises(ValueError, match="same prior setting"):
+        _task(UNetStage2Task, tmp_path / "s1", prior="synthetic")
+
+
+def test_stored_priors_are_used_when_present(tmp_path):
+    vae = write_vae_export(tmp_path / "vae")
+    task = _task(UNetStage1Task, vae, prior="flat")
+    batch = tiny_batch(B=2, T=2, prior=True)
+    targets = make_targets(batch)
+    args = (batch, targets, task.svd_vae, task.pmap_vae, task.clip)
+    stored = make_unet_inputs(*args, task.prior, True, use_stored=True)
+    online = make_unet_inputs(*args, task.prior, True, use_stored=False)
+    assert stored.prior_stored == 2 and online.prior_stored == 0
+    assert stored.prior_latents.shape == stored.target.shape == stored.video_latents.shape == (2, 2, 4, 8, 16)
+    assert (stored.prior_latents - online.prior_latents).abs().max() > 1e-3  # a flat plane is not the stored prior
+    assert stored.embeddings.shape == (2, 2, 32)
+    # without any prior source the error names the setting
+    with pytest.raises(ValueError, match="model.prior is none"):
+        make_unet_inputs(tiny_batch(B=1, T=2), make_targets(tiny_batch(B=1, T=2)), task.svd_vae, task.pmap_vae,
+                         task.clip, None, True)
+
+
+def test_vae_from_and_missing_vae_are_clear(tmp_path):
+    write_vae_export(tmp_path / "run" / "export", seed=1)
+    task = _task(UNetStage1Task, tmp_path / "nowhere", vae_from=str(tmp_path / "run"))
+    assert task.vae_dir == tmp_path / "run" / "export" / "point_map_vae"
+    with pytest.raises(FileNotFoundError, match="model.vae_from="):
+        _task(UNetStage1Task, tmp_path, vae_from=str(tmp_path / "empty"))
+    with pytest.raises(ValueError, match="vae_stage2"):
+        UNetStage1Task(svd=TINY_SVD, unet=TINY_UNET, prior=None, optimizer=adamw(), init_from=None)
