@@ -116,8 +116,10 @@ def test_augmentation_and_downscale_keep_geometry_exact(shards):
             v, u = np.mgrid[0:8, 0:16].astype(np.float64)
             uc = (u - Ka[2].item()) / Ka[0].item() * K[0] + K[2]
             vc = (v - Ka[3].item()) / Ka[1].item() * K[1] + K[3]
-            # ... and holds the depth of the nearest source pixel
-            near = z[np.clip(np.floor(vc + 0.5).astype(int), 0, 15), np.clip(np.floor(uc + 0.5).astype(int), 0, 31)]
+            # ... and holds the depth of the nearest source pixel (exact half-pixel ties round up; the 1e-4
+            # absorbs float32 K, far below the 1/(2 * width) spacing of the sample positions)
+            row = np.clip(np.floor(vc + 0.5 + 1e-4).astype(int), 0, 15)
+            near = z[row, np.clip(np.floor(uc + 0.5 + 1e-4).astype(int), 0, 31)]
             d = b["depth"][i, 0].double()
             scale = near[near > 0].mean() / d[torch.from_numpy(near > 0)].mean().item()
             np.testing.assert_allclose(d.numpy() * scale, near, rtol=3e-3, atol=1e-6)

@@ -119,8 +119,9 @@ def iter_tar_members(stream, lazy: bool = False) -> Iterator[tuple[str, bytes | 
         regular = kind in (b"0", b"\0", b"7")
         if lazy and regular and not name.endswith(EAGER_SUFFIXES):
             offset = stream.tell()
-            if offset + size > size_limit:
-                raise TarFormatError(f"archive truncated inside member {name!r} ({size_limit - offset} of {size} bytes)")
+            if offset + padded > size_limit:
+                raise TarFormatError(f"archive truncated inside member {name!r} "
+                                     f"({size_limit - offset} of {padded} bytes)")
             stream.seek(padded, 1)
             long_name = None
             yield name, LazyMember(stream, offset, size)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from .tracks import Tracks
@@ -181,8 +182,13 @@ def render_clip(
     seed: int = 0,
     supersample: int = 2,
     amount: float = 1.0,
+    blur: float = 0.7,
 ) -> SyntheticClip:
-    """Render a clip of the textured room along ``trajectory`` (a name or ``c2w [T, 4, 4]``)."""
+    """Render a clip of the textured room along ``trajectory`` (a name or ``c2w [T, 4, 4]``).
+
+    Colours average ``supersample^2`` rays per pixel, then a Gaussian of ``blur`` pixels (optics; it also
+    removes the aliasing that biases sub-pixel trackers). Depth is exact at pixel centres.
+    """
     c2w = make_trajectory(trajectory, num_frames, seed, amount) if isinstance(trajectory, str) else np.asarray(trajectory, float)
     T = c2w.shape[0]
     f = (width / 2.0) / np.tan(np.deg2rad(fov_deg) / 2.0)
@@ -206,7 +212,10 @@ def render_clip(
                 col, _, h2 = _cast(c2w[k], K, u + ox, v + oy, ctr, radius, tex, tex_obj)
                 acc += col
                 hit = hit | h2
-        frames[k] = np.clip(acc / (ss * ss) * 255.0 + 0.5, 0, 255).astype(np.uint8)
+        img = (acc / (ss * ss) * 255.0).astype(np.float32)
+        if blur > 0:
+            img = cv2.GaussianBlur(img, (0, 0), blur)
+        frames[k] = np.clip(img + 0.5, 0, 255).astype(np.uint8)
         depth[k] = z
         dyn[k] = hit
     fx, fy, cx, cy = K
@@ -286,8 +295,6 @@ def perturb_point_map(
     T, H, W, _ = point_map.shape
     n = rng.standard_normal((T, H, W)) * depth_noise
     if smooth > 1 and depth_noise > 0:
-        import cv2
-
         n = np.stack([cv2.blur(x, (smooth, smooth)) for x in n])
         n *= depth_noise / max(n.std(), 1e-12)
     f = rng.standard_normal((T, 1, 1)) * flicker

@@ -104,6 +104,8 @@ class LKConfig:
     block_size: int = 5
     win_size: int = 15  # LK window (pixels)
     max_level: int = 3  # pyramid levels
+    lk_iters: int = 50  # Lucas-Kanade iterations per level
+    lk_eps: float = 0.001  # stop when an update is below this (pixels); loose values bias tracks backwards
     fb_threshold: float = 1.0  # max forward-backward error (pixels)
     reseed_ratio: float = 0.75  # re-seed when fewer than this fraction of max_corners are alive
     anchor: bool = True  # refine each step against the frame the track was seeded in (no random-walk drift)
@@ -186,7 +188,7 @@ def track_lk(
     grays = [_gray(f) for f in frames]
     min_dist = cfg.min_distance if cfg.min_distance is not None else max(2.0, 0.015 * float(np.hypot(H, W)))
     lk = dict(winSize=(cfg.win_size, cfg.win_size), maxLevel=cfg.max_level,
-              criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))
+              criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, cfg.lk_iters, cfg.lk_eps))
     border_mask = np.zeros((H, W), np.uint8)
     border_mask[cfg.border : H - cfg.border, cfg.border : W - cfg.border] = 255
 

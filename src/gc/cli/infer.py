@@ -1,0 +1,327 @@
+"""``gcrafter-infer``: point maps for a video, a frame folder or a whole benchmark.
+
+    gcrafter-infer VIDEO --out DIR [--model-dir D] [--svd-dir S] [--variant {diff,determ}] [--prior {moge,flat}]
+                   [--height H --width W | --max-res N] [--downsample-ratio R] [--window 110 --overlap 25]
+                   [--decode-chunk-size 8] [--steps 5] [--seed 42] [--process-length -1 --process-stride 1]
+                   [--low-memory] [--device D] [--dtype T] [--ply-every K] [--tiny-random]
+    gcrafter-infer --benchmark BENCH/NAME --out PRED [...]     # <PRED>/<NAME>/<seq>/<st>_<ed>_rgb.npz, resumable
+    gcrafter-infer --write-tiny-models DIR                     # DIR/model + DIR/svd, tiny random, released layouts
+
+Writes ``<name>.npz`` (``point_map`` float16 [T, H, W, 3], ``mask`` bool [T, H, W], plus ``intrinsics`` [T, 4]
+pixels, ``nf`` [T, 2] and ``focal`` [T]), ``<name>_disp.mp4`` and ``<name>_ply/<name>_<frame>.ply``. Bad input
+ends with a one-line error naming the problem and exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from gcrafter.export import StreamingNpzWriter, npz_is_complete, write_disparity_video, write_ply
+from gcrafter.pipeline import GeometryCrafterPipeline, InferenceOptions, InputError, open_source, processing_size
+from gcrafter.pipeline.recovery import intrinsics_from_nf
+from gcrafter.pipeline.resize import upsample_results
+from gcrafter.pipeline.sources import DownsampledSource, FrameSource
+from gcrafter.pipeline.tiny import write_tiny_components
+
+__all__ = ["BENCHMARK_SETTINGS", "build_parser", "main", "run_benchmark", "run_video"]
+
+log = logging.getLogger("gcrafter.infer")
+
+# Released evaluation/run_batch.sh inference sizes (H, W) and downsample ratios; run.sh: per-frame focal.
+# DIODE has no released setting: its 768x1024 images are already multiples of 64, so they run at native size
+# (no resize), as the released run.py does when --height/--width are not given.
+BENCHMARK_SETTINGS: dict[str, dict] = {
+    "monkaa": {"height": 512, "width": 960, "downsample_ratio": 1.0},
+    "gmu_kitchens": {"height": 512, "width": 960, "downsample_ratio": 1.0},
+    "sintel": {"height": 448, "width": 896, "downsample_ratio": 1.0},
+    "kitti": {"height": 384, "width": 768, "downsample_ratio": 1.0},
+    "scannet": {"height": 512, "width": 640, "downsample_ratio": 1.0},
+    "ddad": {"height": 384, "width": 640, "downsample_ratio": 3.0},
+    "diode": {"height": 768, "width": 1024, "downsample_ratio": 1.0},
+}
+ASPECT_RANGE = (0.5, 2.0)  # W / H accepted with the MoGe prior (released app)
+DTYPES = {"fp32": torch.float32, "fp16": torch.float16, "bf16": torch.bfloat16}
+
+
+class _Exit(Exception):
+    """A one-line user error (exit code 2)."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="gcrafter-infer",
+        description="GeometryCrafter inference: temporally consistent point maps from a video.",
+    )
+    p.add_argument("video", nargs="?", help="video file (mp4/mov/avi/...) or a folder of frames")
+    p.add_argument("--out", help="output folder (with --benchmark: the predictions root PRED)")
+    p.add_argument("--benchmark", metavar="BENCH/NAME", help="run over a benchmark folder's filename_list.txt")
+    p.add_argument("--write-tiny-models", metavar="DIR", help="write tiny random components to DIR/model, DIR/svd")
+    g = p.add_argument_group("model")
+    g.add_argument("--model-dir", help="folder with point_map_vae/ and unet_<variant>/ (released or exported)")
+    g.add_argument("--svd-dir", help="Stable Video Diffusion folder (vae/, image_encoder/, feature_extractor/, scheduler/)")
+    g.add_argument("--variant", choices=("diff", "determ"), default="diff")
+    g.add_argument("--tiny-random", action="store_true", help="tiny random components (smoke runs, no weights)")
+    g.add_argument("--prior", choices=("moge", "flat"), default="moge")
+    g.add_argument("--prior-checkpoint", help="MoGe v1 checkpoint (model.pt) for --prior moge")
+    g.add_argument("--device", default=None, help="cuda, cuda:1, cpu (default: cuda if available)")
+    g.add_argument("--dtype", choices=("auto", *DTYPES), default="auto", help="UNet/CLIP precision (auto: fp16 on GPU)")
+    r = p.add_argument_group("resolution")
+    r.add_argument("--height", type=int)
+    r.add_argument("--width", type=int)
+    r.add_argument("--max-res", type=int, help="scale the longer side down to at most N (then multiples of 64)")
+    r.add_argument("--downsample-ratio", type=float, default=None, help="shrink frames by R before the pipeline")
+    w = p.add_argument_group("windows and sampling")
+    w.add_argument("--window", type=int, default=110)
+    w.add_argument("--overlap", type=int, default=25)
+    w.add_argument("--decode-chunk-size", type=int, default=8)
+    w.add_argument("--steps", type=int, default=5, help="Euler steps (diff variant)")
+    w.add_argument("--guidance-scale", type=float, default=1.0)
+    w.add_argument("--seed", type=int, default=42)
+    w.add_argument("--focal", choices=("fixed", "per-frame"), default=None,
+                   help="one focal for the video (default) or per frame (default with --benchmark)")
+    f = p.add_argument_group("frames and memory")
+    f.add_argument("--process-length", type=int, default=-1)
+    f.add_argument("--process-stride", type=int, default=1)
+    f.add_argument("--low-memory", action="store_true", help="keep priors and intermediates on the CPU")
+    f.add_argument("--prior-cache", choices=("recompute", "disk"), default="recompute",
+                   help="long videos: run the prior again in the second pass, or cache it on disk")
+    f.add_argument("--tmp-dir", help="folder for temporary memory maps (default: system temp)")
+    o = p.add_argument_group("outputs")
+    o.add_argument("--ply-every", type=int, default=25, help="write a PLY every K-th frame (0: none)")
+    o.add_argument("--no-disparity-video", action="store_true")
+    o.add_argument("--compress", action="store_true", help="deflate the npz (as np.savez_compressed)")
+    o.add_argument("--overwrite", action="store_true", help="--benchmark: redo clips whose npz exists")
+    o.add_argument("--quiet", action="store_true", help="no progress bars")
+    return p
+
+
+# -- setup -------------------------------------------------------------------------------------------------
+
+
+def _device_dtype(args) -> tuple[torch.device, torch.dtype]:
+    dev = torch.device(args.device or ("cuda" if torch.cuda.is_available() else "cpu"))
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise _Exit(f"--device {args.device}: CUDA is not available on this machine")
+    if args.dtype == "auto":
+        return dev, torch.float16 if dev.type == "cuda" else torch.float32
+    if dev.type == "cpu" and args.dtype == "fp16":
+        log.warning("--dtype fp16 on the CPU is slow and may be unsupported; consider bf16 or fp32")
+    return dev, DTYPES[args.dtype]
+
+
+def load_pipeline(args, tmp: Path) -> GeometryCrafterPipeline:
+    if args.tiny_random and args.model_dir:
+        raise _Exit("--tiny-random and --model-dir are exclusive")
+    if args.tiny_random:
+        model_dir, svd_dir = write_tiny_components(tmp / "tiny", seed=0)
+        log.warning("--tiny-random: tiny random components (outputs are meaningless; for smoke runs only)")
+    elif args.model_dir:
+        model_dir, svd_dir = Path(args.model_dir), args.svd_dir
+    else:
+        raise _Exit("no model: pass --model-dir DIR (point_map_vae/ + unet_<variant>/) or --tiny-random")
+    device, dtype = _device_dtype(args)
+    return GeometryCrafterPipeline.from_pretrained(model_dir, svd_dir, variant=args.variant, device=device, dtype=dtype)
+
+
+def load_prior(args):
+    from gcrafter.models.priors import get_prior
+
+    if args.prior == "moge":
+        return get_prior("moge", checkpoint=args.prior_checkpoint)
+    return get_prior(args.prior)
+
+
+def _check_aspect(source: FrameSource, prior_name: str) -> None:
+    aspect = source.width / source.height
+    if prior_name == "moge" and not ASPECT_RANGE[0] <= aspect <= ASPECT_RANGE[1]:
+        raise InputError(f"{source.name}: aspect ratio W/H = {aspect:.3f} is outside [{ASPECT_RANGE[0]}, "
+                         f"{ASPECT_RANGE[1]}] accepted with --prior moge (crop the video first)")
+
+
+# -- one video ---------------------------------------------------------------------------------------------
+
+
+def run_video(
+    pipe: GeometryCrafterPipeline,
+    prior,
+    video: str | Path,
+    npz_path: Path,
+    args,
+    settings: dict | None = None,
+    exports: bool = True,
+) -> dict:
+    """Infer one video into ``npz_path`` (+ exports next to it); returns a summary dict."""
+    settings = settings or {}
+    base = open_source(video, args.process_stride, args.process_length)
+    H0, W0 = base.height, base.width
+    ratio = settings.get("downsample_ratio", args.downsample_ratio or 1.0)
+    source = DownsampledSource(base, ratio) if ratio > 1.0 else base
+    _check_aspect(source, args.prior)
+    T = source.count()
+    if "height" in settings:
+        h, w = processing_size(source.height, source.width, settings["height"], settings["width"])
+    else:
+        h, w = processing_size(source.height, source.width, args.height, args.width, args.max_res)
+    focal = args.focal or settings.get("focal", "fixed")
+    opts = InferenceOptions(
+        height=h, width=w, window_size=args.window, overlap=args.overlap, decode_chunk_size=args.decode_chunk_size,
+        num_inference_steps=args.steps, guidance_scale=args.guidance_scale, force_fixed_focal=focal == "fixed",
+        low_memory=args.low_memory, prior_cache=args.prior_cache, tmp_dir=args.tmp_dir, progress=not args.quiet,
+    )
+    torch.manual_seed(args.seed)
+    gen = torch.Generator(pipe.device).manual_seed(args.seed)
+    log.info("%s: %d frames %dx%d -> input %dx%d -> processing %dx%d (%s focal)", video, T, H0, W0, source.height,
+             source.width, h, w, focal)
+    t0 = time.perf_counter()
+    writer = StreamingNpzWriter(npz_path, T, H0, W0, compress=args.compress)
+    nfs = []
+    try:
+        for chunk in pipe.iter_results(source, prior, opts, gen):
+            pts, msk = upsample_results(chunk.points, chunk.mask, H0, W0)
+            writer.write(chunk.start, pts.numpy(), msk.numpy())
+            nfs.append(chunk.nf)
+        nf = torch.cat(nfs)  # [T, 2]
+        K = intrinsics_from_nf(nf, H0, W0)  # [T, 4]
+        writer.add_array("intrinsics", K.numpy().astype(np.float32))
+        writer.add_array("nf", nf.numpy().astype(np.float32))
+        writer.add_array("focal", K[:, 0].numpy().astype(np.float32))
+    except BaseException:
+        writer.abort()
+        raise
+    seconds = time.perf_counter() - t0
+    outputs = {"npz": str(npz_path)}
+    try:
+        if exports:
+            outputs.update(_exports(writer, base, npz_path, args))
+    finally:
+        writer.close()
+    return {"video": str(video), "frames": T, "input": [H0, W0], "processing": [h, w], "seconds": round(seconds, 3),
+            "seconds_per_frame": round(seconds / T, 4), "stages": pipe.timer.summary(), "outputs": outputs}
+
+
+def _exports(writer: StreamingNpzWriter, base: FrameSource, npz_path: Path, args) -> dict:
+    out: dict = {}
+    T = writer.shape[0]
+    stem = npz_path.stem
+    if not args.no_disparity_video:
+
+        def chunks():
+            for a in range(0, T, 16):
+                yield (torch.from_numpy(np.asarray(writer.point_map[a : a + 16, ..., 2], dtype=np.float32)),
+                       torch.from_numpy(np.asarray(writer.mask[a : a + 16])))
+
+        out["disparity_video"] = str(write_disparity_video(npz_path.with_name(f"{stem}_disp.mp4"), chunks, base.fps))
+    if args.ply_every > 0:
+        frames = list(range(0, T, args.ply_every))
+        colors = base.frames_at(frames)
+        ply_dir = npz_path.with_name(f"{stem}_ply")
+        files = []
+        for t in frames:
+            rgb = colors[t].permute(1, 2, 0).numpy()  # [H, W, 3] in [0, 1]
+            f = ply_dir / f"{stem}_{t:06d}.ply"
+            write_ply(f, np.asarray(writer.point_map[t], dtype=np.float32), rgb, np.asarray(writer.mask[t]))
+            files.append(str(f))
+        out["ply"] = files
+    return out
+
+
+# -- benchmark ---------------------------------------------------------------------------------------------
+
+
+def run_benchmark(pipe: GeometryCrafterPipeline, prior, bench: Path, pred_root: Path, args) -> dict:
+    """All clips of ``bench/filename_list.txt`` into ``pred_root/<NAME>/...npz``; existing complete ones are kept."""
+    from gcrafter.eval.gt import GTError, read_filename_list
+
+    name = bench.name
+    if name not in BENCHMARK_SETTINGS:
+        raise _Exit(f"--benchmark {bench}: unknown benchmark {name!r}; expected a folder named one of "
+                    f"{', '.join(BENCHMARK_SETTINGS)}")
+    try:
+        entries = read_filename_list(bench)
+    except GTError as e:
+        raise _Exit(str(e)) from e
+    settings = dict(BENCHMARK_SETTINGS[name], focal="per-frame")  # run.sh: --force_fixed_focal False
+    done = skipped = failed = 0
+    for entry in entries:
+        out = pred_root / name / entry.prediction
+        if not args.overwrite and npz_is_complete(out):
+            skipped += 1
+            continue
+        video = bench / entry.video
+        try:
+            summary = run_video(pipe, prior, video, out, args, settings, exports=False)
+        except InputError as e:
+            failed += 1
+            log.error("skipping %s: %s", entry.video, e)
+            continue
+        done += 1
+        print(f"{entry.video}: {summary['frames']} frames in {summary['seconds']:.1f} s", flush=True)
+    if failed:
+        log.error("%s: %d of %d clips failed (see above)", name, failed, len(entries))
+    return {"benchmark": name, "clips": len(entries), "done": done, "skipped_existing": skipped, "failed": failed}
+
+
+# -- entry point -------------------------------------------------------------------------------------------
+
+
+def _validate(args, parser: argparse.ArgumentParser) -> None:
+    if args.write_tiny_models:
+        return
+    if bool(args.video) == bool(args.benchmark):
+        parser.error("give either VIDEO or --benchmark BENCH/NAME")
+    if not args.out:
+        parser.error("--out is required")
+    if args.benchmark and (args.height or args.width or args.max_res or args.downsample_ratio):
+        parser.error("--benchmark uses the released per-dataset sizes; drop --height/--width/--max-res/--downsample-ratio")
+    if args.ply_every < 0:
+        parser.error(f"--ply-every must be >= 0, got {args.ply_every}")
+    if args.downsample_ratio is not None and not math.isfinite(args.downsample_ratio):
+        parser.error("--downsample-ratio must be a finite number")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    _validate(args, parser)
+    logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    from gcrafter.models.priors import PriorUnavailable
+
+    try:
+        if args.write_tiny_models:
+            m, s = write_tiny_components(args.write_tiny_models)
+            print(f"tiny random components: --model-dir {m} --svd-dir {s}")
+            return 0
+        with tempfile.TemporaryDirectory(prefix="gcrafter-infer-") as tmp:
+            if args.video and not Path(args.video).exists():
+                raise InputError(f"{args.video}: no such file or folder")
+            if args.benchmark and not Path(args.benchmark).is_dir():
+                raise InputError(f"--benchmark {args.benchmark}: no such folder")
+            prior = load_prior(args)
+            pipe = load_pipeline(args, Path(tmp))
+            out = Path(args.out)
+            if args.benchmark:
+                result = run_benchmark(pipe, prior, Path(args.benchmark), out, args)
+                print(json.dumps(result))
+                return 1 if result["failed"] else 0
+            src_name = Path(args.video).stem if Path(args.video).is_file() else Path(args.video).name
+            summary = run_video(pipe, prior, args.video, out / f"{src_name}.npz", args)
+            print(json.dumps(summary))
+            return 0
+    except (InputError, FileNotFoundError, PriorUnavailable, _Exit, ValueError) as e:
+        msg = str(e).splitlines()[0] if str(e) else type(e).__name__
+        print(f"gcrafter-infer: error: {msg}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,152 @@
+"""Writers: COLMAP text models, camera-pose npz/JSON, PLY point clouds.
+
+COLMAP (https://colmap.github.io/format.html): ``images.txt`` holds world-to-camera rotations as
+``QW QX QY QZ`` and translations ``TX TY TZ``; ``cameras.txt`` uses ``PINHOLE fx fy cx cy``. COLMAP puts
+the centre of the top-left pixel at ``(0.5, 0.5)`` while our intrinsics put it at ``(0, 0)``, so ``cx, cy``
+are written ``+ 0.5``.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .rotations import invert_pose, matrix_to_quaternion
+
+__all__ = ["write_colmap", "write_poses", "write_ply", "COLMAP_PIXEL_OFFSET"]
+
+COLMAP_PIXEL_OFFSET = 0.5  # COLMAP principal point = ours + 0.5 (pixel-centre convention)
+
+
+def _atomic_write_text(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    tmp.replace(path)
+
+
+def write_colmap(
+    folder: str | Path,
+    c2w: np.ndarray,
+    K: np.ndarray,
+    names: list[str],
+    width: int,
+    height: int,
+    shared_camera: bool = True,
+    points: np.ndarray | None = None,
+    colors: np.ndarray | None = None,
+) -> Path:
+    """Write ``cameras.txt``, ``images.txt``, ``points3D.txt`` into ``folder`` (e.g. ``sparse/0``).
+
+    ``c2w [T, 4, 4]`` camera-to-world (OpenCV camera), ``K [T, 4]`` pixels (our convention), ``names``:
+    image file names. ``shared_camera`` writes one camera (frame 0's ``K``) instead of one per image.
+    ``points [P, 3]`` with ``colors [P, 3]`` uint8 fill ``points3D.txt`` (with empty tracks); by default it
+    is left empty (header only).
+    """
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    T = len(names)
+    c2w = np.asarray(c2w, np.float64)
+    K = np.asarray(K, np.float64).reshape(-1, 4)
+    if c2w.shape != (T, 4, 4) or K.shape[0] not in (1, T):
+        raise ValueError(f"write_colmap: expected c2w [{T}, 4, 4] and K [{T}, 4], got {c2w.shape} and {K.shape}")
+    K = np.broadcast_to(K, (T, 4))
+    ncam = 1 if shared_camera else T
+    lines = [
+        "# Camera list with one line of data per camera:",
+        "#   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]",
+        f"# Number of cameras: {ncam}",
+    ]
+    for c in range(ncam):
+        fx, fy, cx, cy = K[c]
+        lines.append(f"{c + 1} PINHOLE {width} {height} {fx:.10g} {fy:.10g} {cx + COLMAP_PIXEL_OFFSET:.10g} "
+                     f"{cy + COLMAP_PIXEL_OFFSET:.10g}")
+    _atomic_write_text(folder / "cameras.txt", "\n".join(lines) + "\n")
+    w2c = invert_pose(torch.from_numpy(c2w))
+    q = matrix_to_quaternion(w2c[:, :3, :3]).numpy()  # [T, 4] qw qx qy qz
+    tr = w2c[:, :3, 3].numpy()
+    lines = [
+        "# Image list with two lines of data per image:",
+        "#   IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME",
+        "#   POINTS2D[] as (X, Y, POINT3D_ID)",
+        f"# Number of images: {T}, mean observations per image: 0",
+    ]
+    for i in range(T):
+        cam = 1 if shared_camera else i + 1
+        vals = " ".join(f"{v:.12g}" for v in (*q[i], *tr[i]))
+        lines.append(f"{i + 1} {vals} {cam} {names[i]}")
+        lines.append("")  # no 2D points
+    _atomic_write_text(folder / "images.txt", "\n".join(lines) + "\n")
+    n = 0 if points is None else len(points)
+    lines = [
+        "# 3D point list with one line of data per point:",
+        "#   POINT3D_ID, X, Y, Z, R, G, B, ERROR, TRACK[] as (IMAGE_ID, POINT2D_IDX)",
+        f"# Number of points: {n}, mean track length: 0",
+    ]
+    if n:
+        cols = np.zeros((n, 3), np.uint8) if colors is None else np.asarray(colors, np.uint8)
+        lines += [f"{k + 1} {p[0]:.7g} {p[1]:.7g} {p[2]:.7g} {c[0]} {c[1]} {c[2]} 0" for k, (p, c) in enumerate(zip(points, cols))]
+    _atomic_write_text(folder / "points3D.txt", "\n".join(lines) + "\n")
+    return folder
+
+
+def write_poses(path_stem: str | Path, c2w: np.ndarray, K: np.ndarray, names: list[str], width: int, height: int,
+                extra: dict | None = None) -> tuple[Path, Path]:
+    """``<stem>.npz`` (``c2w``, ``w2c`` [T, 4, 4], ``K`` [T, 4], ``names``) and ``<stem>.json`` (same, lists)."""
+    stem = Path(path_stem)
+    c2w = np.asarray(c2w, np.float64)
+    w2c = invert_pose(torch.from_numpy(c2w)).numpy()
+    K = np.broadcast_to(np.asarray(K, np.float64).reshape(-1, 4), (len(names), 4))
+    arrays = {"c2w": c2w, "w2c": w2c, "K": np.array(K), "names": np.array(names), "image_size": np.array([height, width])}
+    for k, v in (extra or {}).items():
+        arrays[k] = np.asarray(v)
+    npz = stem.with_suffix(".npz")
+    tmp = npz.with_name(npz.stem + ".tmp.npz")
+    np.savez(tmp, **arrays)
+    tmp.replace(npz)
+    doc = {
+        "convention": "camera-to-world 4x4, OpenCV camera (x right, y down, z forward); K = fx, fy, cx, cy in "
+                      "pixels with pixel centres at integer coordinates",
+        "width": width,
+        "height": height,
+        "frames": [{"index": i, "name": names[i], "c2w": c2w[i].tolist(), "K": K[i].tolist()} for i in range(len(names))],
+    }
+    js = stem.with_suffix(".json")
+    _atomic_write_text(js, json.dumps(doc, indent=1))
+    return npz, js
+
+
+def write_ply(path: str | Path, points: np.ndarray, colors: np.ndarray | None = None, binary: bool = True) -> Path:
+    """Point cloud ``points [N, 3]`` (float32 x, y, z) with optional ``colors [N, 3]`` uint8 as PLY."""
+    path = Path(path)
+    pts = np.asarray(points, np.float32).reshape(-1, 3)
+    n = len(pts)
+    props = ["property float x", "property float y", "property float z"]
+    dtype = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
+    if colors is not None:
+        cols = np.asarray(colors, np.uint8).reshape(-1, 3)
+        if len(cols) != n:
+            raise ValueError(f"write_ply: {n} points but {len(cols)} colours")
+        props += ["property uchar red", "property uchar green", "property uchar blue"]
+        dtype += [("red", "u1"), ("green", "u1"), ("blue", "u1")]
+    fmt = "binary_little_endian" if binary else "ascii"
+    header = "\n".join(["ply", f"format {fmt} 1.0", f"element vertex {n}", *props, "end_header"]) + "\n"
+    rec = np.empty(n, dtype=dtype)
+    rec["x"], rec["y"], rec["z"] = pts[:, 0], pts[:, 1], pts[:, 2]
+    if colors is not None:
+        rec["red"], rec["green"], rec["blue"] = cols[:, 0], cols[:, 1], cols[:, 2]
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as fh:
+        fh.write(header.encode("ascii"))
+        if binary:
+            fh.write(rec.tobytes())
+        else:
+            for r in rec:
+                vals = [f"{r['x']:.7g}", f"{r['y']:.7g}", f"{r['z']:.7g}"]
+                if colors is not None:
+                    vals += [str(r["red"]), str(r["green"]), str(r["blue"])]
+                fh.write((" ".join(vals) + "\n").encode("ascii"))
+    tmp.replace(path)
+    return path
