@@ -14,6 +14,7 @@ import hydra
 import lightning as L
 from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
+from lightning.pytorch.utilities.exceptions import SIGTERMException
 from omegaconf import DictConfig, OmegaConf, open_dict
 
 from gcrafter.config_checks import ConfigError, validate_config
@@ -60,7 +61,12 @@ def train(cfg: DictConfig) -> dict:
         cfg.trainer, callbacks=instantiate_group(cfg.get("callbacks"), "callback"),
         logger=instantiate_group(cfg.get("logger"), "logger") or False,
     )
-    trainer.fit(task, datamodule=datamodule, ckpt_path=str(ckpt_path) if ckpt_path else None)
+    try:
+        trainer.fit(task, datamodule=datamodule, ckpt_path=str(ckpt_path) if ckpt_path else None)
+    except SIGTERMException:  # PreemptionCheckpoint has written checkpoints/last.ckpt
+        write_run_info(run_dir, status="preempted", global_step=trainer.global_step)
+        log.warning("Preempted at step %d; continue with resume=%s", trainer.global_step, run_dir)
+        raise SystemExit(143) from None  # 128 + SIGTERM, as a killed job reports
 
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if getattr(v, "numel", lambda: 1)() == 1}
     if trainer.is_global_zero:

@@ -5,7 +5,11 @@
 Frames/s of ``ShardDataModule``'s training loader (image mode and clip mode, 1 and 2 workers) next to the
 raw decode bound: decoding the same kind of frames (JPEG + 16-bit PNG with OpenCV, bytes already in
 memory, no pipeline) with the same number of processes. A second table compares CPU time in one process
-(the loader with ``num_workers=0`` vs plain decoding): the per-worker efficiency, robust to a shared machine. Without ``--shards`` a synthetic shard set at
+(the loader with ``num_workers=0`` vs plain decoding): the per-worker efficiency, robust to a shared machine.
+
+Two shard sets are measured: ``clean``, the procedural synthetic set (smooth images, ~90 KB a frame), and
+``textured``, the same scenes with sensor-like noise (RGB sigma 4, depth 0.2 %), whose ~320 KB frames are
+closer to the real datasets' (decoding costs more per frame there, the loader's own work does not). Without ``--shards`` a synthetic shard set at
 320x640 is built in a temporary folder. Prints a table; the last line is one JSON object.
 """
 
@@ -23,10 +27,34 @@ import cv2
 import numpy as np
 import torch
 
+from data_prep.build import BuildOptions, build
+from data_prep.readers.base import RawFrame
+from data_prep.synthetic import SyntheticReader
 from gcrafter.data.codec import member
 from gcrafter.data.datamodule import ShardDataModule
 from gcrafter.data.shards import ensure_synthetic_shards, list_shards
 from gcrafter.data.tario import iter_tar_members
+
+
+class TexturedReader(SyntheticReader):
+    """The synthetic scenes with sensor-like noise: frame sizes like real data."""
+
+    def load_frame(self, seq, frame_id) -> RawFrame:
+        f = super().load_frame(seq, frame_id)
+        rng = np.random.default_rng([int(frame_id), seq.extra["index"]])
+        rgb = np.clip(f.rgb + rng.normal(0.0, 4.0, f.rgb.shape), 0, 255).astype(np.uint8)
+        depth = (f.depth * (1.0 + rng.normal(0.0, 2e-3, f.depth.shape))).astype(np.float32)
+        return RawFrame(rgb=rgb, depth=depth, mask=f.mask, K=f.K, frame_id=frame_id)
+
+
+def make_sets(tmp: str, shards: Path | None) -> dict[str, str]:
+    """``{"clean": root, "textured": root}`` (``--shards`` replaces both by one given root)."""
+    if shards is not None:
+        return {"given": str(shards)}
+    roots = {"clean": f"{tmp}/clean", "textured": f"{tmp}/textured"}
+    ensure_synthetic_shards(roots["clean"], sequences=8, frames=24, val_sequences=0)
+    build(TexturedReader(sequences=8, frames=24), roots["textured"], BuildOptions(shard_frames=24, progress=False))
+    return roots
 
 
 def frame_bytes(urls: list[str], limit: int) -> list[tuple[bytes, bytes]]:
@@ -96,7 +124,8 @@ def loader_fps(root: str, mode: str, workers: int, batches: int, batch_size: int
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--shards", type=Path, default=None, help="shard root holding synthetic/ (default: build one)")
+    p.add_argument("--shards", type=Path, default=None,
+                   help="shard root holding synthetic/ (default: build the clean and textured sets)")
     p.add_argument("--batches", type=int, default=12)
     p.add_argument("--batch-size", type=int, default=8)
     p.add_argument("--frames", type=int, default=8, help="T of the clip-mode rows")
@@ -104,36 +133,40 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     cv2.setNumThreads(1)
+    figures: dict = {}
+    rows, cpu_rows = [], []
     with tempfile.TemporaryDirectory() as tmp, mp.get_context("spawn").Pool(2) as pool:
-        root = str(args.shards or tmp)
-        if args.shards is None:
-            ensure_synthetic_shards(root, sequences=8, frames=24, val_sequences=0)
-        frames = frame_bytes(list_shards(root, "synthetic"), 96)
-        pool.map(_decode_all, [frames[:4], frames[4:8]])  # warm the pool
-        best: dict = {}
+        for name, root in make_sets(tmp, args.shards).items():
+            frames = frame_bytes(list_shards(root, "synthetic"), 96)
+            pool.map(_decode_all, [frames[:4], frames[4:8]])  # warm the pool
+            best: dict = {}
 
-        def keep(key, value):
-            best[key] = tuple(max(a, b) for a, b in zip(best.get(key, (0.0, 0.0)), value))
+            def keep(key, value, best=best):
+                best[key] = tuple(max(a, b) for a, b in zip(best.get(key, (0.0, 0.0)), value))
 
-        for _ in range(args.repeats):  # interleaved, best of N: the machine may be shared
-            keep(("decode", 1), decode_bound(frames, 1))
-            keep(("decode", 2), decode_bound(frames, 2, pool))
+            for _ in range(args.repeats):  # interleaved, best of N: the machine may be shared
+                keep(("decode", 1), decode_bound(frames, 1))
+                keep(("decode", 2), decode_bound(frames, 2, pool))
+                for mode in ("image", "clip"):
+                    for w in (0, 1, 2):
+                        keep((mode, w), loader_fps(root, mode, w, args.batches, args.batch_size, args.frames))
+            kb = sum(len(a) + len(b) for a, b in frames) / len(frames) / 1e3
             for mode in ("image", "clip"):
-                for w in (0, 1, 2):
-                    keep((mode, w), loader_fps(root, mode, w, args.batches, args.batch_size, args.frames))
-    figures = {}
-    print(f"{'mode':<6} {'workers':>7} {'loader fr/s':>12} {'decode fr/s':>12} {'ratio':>6}   (wall clock)")
-    for mode in ("image", "clip"):
-        for w in (1, 2):
-            fps, ref = best[(mode, w)][0], best[("decode", w)][0]
-            figures[f"{mode}_{w}w_vs_decode"] = round(fps / ref, 3)
-            print(f"{mode:<6} {w:>7} {fps:>12.1f} {ref:>12.1f} {fps / ref:>6.2f}")
-    print(f"{'mode':<6} {'':>7} {'loader fr/cpu-s':>16} {'decode fr/cpu-s':>16} {'ratio':>6}   (one process, CPU time)")
-    for mode in ("image", "clip"):
-        cpu, ref = best[(mode, 0)][1], best[("decode", 1)][1]
-        figures[f"{mode}_per_worker_cpu_vs_decode"] = round(cpu / ref, 3)
-        print(f"{mode:<6} {'':>7} {cpu:>16.1f} {ref:>16.1f} {cpu / ref:>6.2f}")
-    figures.update({"decode_fps_1": round(best[("decode", 1)][0], 1), "decode_fps_2": round(best[("decode", 2)][0], 1)})
+                for w in (1, 2):
+                    fps, ref = best[(mode, w)][0], best[("decode", w)][0]
+                    rows.append((name, mode, w, fps, ref))
+                    figures[f"{name}_{mode}_{w}w_vs_decode"] = round(fps / ref, 3)
+                cpu, ref = best[(mode, 0)][1], best[("decode", 1)][1]
+                cpu_rows.append((name, kb, mode, cpu, ref))
+                figures[f"{name}_{mode}_per_worker_cpu_vs_decode"] = round(cpu / ref, 3)
+            figures[f"{name}_decode_fps_1"] = round(best[("decode", 1)][0], 1)
+    print(f"{'set':<9} {'mode':<6} {'workers':>7} {'loader fr/s':>12} {'decode fr/s':>12} {'ratio':>6}   (wall clock)")
+    for name, mode, w, fps, ref in rows:
+        print(f"{name:<9} {mode:<6} {w:>7} {fps:>12.1f} {ref:>12.1f} {fps / ref:>6.2f}")
+    print(f"{'set':<9} {'KB/frame':>8} {'mode':<6} {'loader fr/cpu-s':>16} {'decode fr/cpu-s':>16} {'ratio':>6}"
+          "   (one process, CPU time: per-worker efficiency)")
+    for name, kb, mode, cpu, ref in cpu_rows:
+        print(f"{name:<9} {kb:>8.0f} {mode:<6} {cpu:>16.1f} {ref:>16.1f} {cpu / ref:>6.2f}")
     print(json.dumps(figures))
     return 0
 

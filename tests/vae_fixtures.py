@@ -170,3 +170,37 @@ def released_state_dict_keys(cfg: dict) -> set[str]:
         keys += _st_resblock(f"decoder.out_blocks.{k}.3", False)
         keys += _wb(f"decoder.time_conv_outs.{k}", "")
     return {k.replace("..", ".") for k in keys}
+
+
+# -- Hydra helpers -------------------------------------------------------------------------------------
+
+CONF_DIR = __import__("pathlib").Path(__file__).resolve().parents[1] / "conf"
+ABLATION_ROWS = ("r1_cuboid", "r2_decoupled", "r3_no_ms", "r4_full", "r5_no_alignment")
+
+
+def compose_vae(overrides: list[str], hydra_node: bool = True):
+    """``compose("train", overrides)`` on the repository's conf/ (with the hydra node unless told not to)."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        return compose(config_name="train", overrides=overrides, return_hydra_config=hydra_node)
+
+
+def build_tiny_shards(root) -> str:
+    """Synthetic schema-v1 shards at 32x64 (2 train + 1 val sequence of 6 frames) under ``root``."""
+    from gcrafter.data.shards import ensure_synthetic_shards
+
+    ensure_synthetic_shards(root, sequences=2, frames=6, val_sequences=1, seed=0, height=32, width=64)
+    return str(root)
+
+
+def quick_overrides(tmp_path, shards: str, *extra: str) -> list[str]:
+    """Quickstart preset on the 32x64 test shards, one training and one validation batch, no workers."""
+    return [
+        "preset=quickstart", f"paths.root_dir={tmp_path}", f"paths.data_dir={shards}", f"paths.run_dir={tmp_path}/run",
+        "data.resolution=null", "data.num_workers=0", "data.val_clips=1", "data.random_resize=[1.0,1.0]",
+        "stage.quickstart.batch_size=1", "+trainer.fast_dev_run=true", "trainer.enable_model_summary=false",
+        "callbacks.progress.refresh_rate=0", *extra,
+    ]

@@ -22,3 +22,6 @@ rng_state:
 monitor:
   _target_: gcrafter.tasks.monitoring.TrainingMonitor
   log_every_n_steps: ${trainer.log_every_n_steps}
+visuals:  # TensorBoard RGB | GT disparity | predicted disparity | mask, and a point cloud (tasks with latest_visuals)
+  _target_: gcrafter.tasks.visualize.PointMapVisualizer
+  every_n_steps: ${trainer.val_check_interval}

@@ -44,6 +44,7 @@ JPEG_QUALITY = 95
 PNG_COMPRESSION = 3
 META_KEYS = ("schema", "dataset", "sequence", "frame_ids", "height", "width", "K", "metric", "depth_range", "video")
 _KEY_RE = re.compile(r"^[A-Za-z0-9_\-/]+$")
+_CODE_STEPS = np.arange(-1, MAX_CODE, dtype=np.float32)  # q - 1 for q = 0..65535
 
 
 class CorruptMember(ValueError):
@@ -104,8 +105,8 @@ def encode_depth(depth: np.ndarray, mask: np.ndarray, dmin: float, dmax: float) 
 def depth_lut(dmin: float, dmax: float) -> np.ndarray:
     """Code -> depth table ``[65536]`` float32 (``lut[0] = 0``): decoding is ``lut[codes]``."""
     ratio = _log_ratio(dmin, dmax)
-    exponent = (np.arange(MAX_CODE + 1, dtype=np.float64) - 1.0) * (ratio / (MAX_CODE - 1))
-    lut = np.exp(exponent.astype(np.float32))  # float32 exp (SIMD): relative error ~1e-6, far below the step
+    lut = _CODE_STEPS * np.float32(ratio / (MAX_CODE - 1))  # q - 1 in float32 is exact
+    np.exp(lut, out=lut)  # float32 exp (SIMD): relative error ~1e-6, far below the code step
     lut *= np.float32(dmin)
     lut[0] = 0.0
     return lut

@@ -113,9 +113,22 @@ class BatchBuffer:
         return out
 
 
+_SCRATCH: dict[tuple, np.ndarray] = {}  # per-process reusable work arrays (no page faults per clip)
+
+
+def _scratch(name: str, shape: tuple, dtype) -> np.ndarray:
+    key = (name, shape, np.dtype(dtype).str)
+    arr = _SCRATCH.get(key)
+    if arr is None:
+        if len(_SCRATCH) > 32:
+            _SCRATCH.clear()
+        arr = _SCRATCH[key] = np.empty(shape, dtype)
+    return arr
+
+
 def _depth_into(codes: np.ndarray, lut: np.ndarray, out: torch.Tensor, scale: float | None) -> float:
     """Write ``lut[codes] / scale`` (float16) into ``out [T, h, w]``; ``scale=None`` uses the mean valid depth."""
-    depth = np.take(lut, codes)  # [T, h, w] float32, 0 where invalid
+    depth = np.take(lut, codes, out=_scratch("depth", codes.shape, np.float32), mode="clip")  # [T, h, w], 0 = invalid
     if scale is None:
         count = int(np.count_nonzero(codes))
         scale = max(float(depth.sum()) / count, MIN_SCALE) if count else 1.0
@@ -140,7 +153,7 @@ def decode_into(sample: dict, positions: list[int], buf: BatchBuffer, b: int, zo
     if len(positions) != buf.T or min(positions) < 0 or max(positions) >= n:
         raise ValueError(f"{sample.get('__key__')}: positions {positions} do not fit T={buf.T} / {n} frames")
     rgb = buf.np["rgb"][b]  # [T, h, w, 3]
-    codes = np.empty((buf.T, oh, ow), np.uint16)
+    codes = _scratch("codes", (buf.T, oh, ow), np.uint16)
     for t, p in enumerate(positions):
         img = decode_rgb_jpeg(_member(sample, member(p, "rgb.jpg")))
         if img.shape[:2] != (H, W):

@@ -90,15 +90,64 @@ def _file_size(stream) -> int | None:
         return None
 
 
+def _lazy_members(stream, size_limit: int) -> Iterator[tuple[str, bytes | LazyMember]]:
+    """Walk a local tar with ``os.pread`` (one 512-byte read per header, no seeks, no buffer refills).
+
+    Headers are checked for the ustar magic and a valid size (a corrupt or misaligned header fails these);
+    whole-shard integrity is what the manifest's SHA-256 is for.
+    """
+    fd = stream.fileno()
+    pos, long_name = 0, None
+    while True:
+        header = os.pread(fd, _BLOCK, pos)
+        if len(header) != _BLOCK or header == _ZERO:
+            if header and header != _ZERO:
+                raise TarFormatError(f"archive truncated inside a header ({len(header)} bytes)")
+            return
+        if header[257:262] != b"ustar":  # the full checksum costs 6 us a header in Python: check the magic
+            raise TarFormatError(f"no ustar header at offset {pos}; the shard is corrupt or misaligned")
+        try:
+            size = _octal(header[124:136])
+        except ValueError:
+            raise TarFormatError(f"bad size field in the tar header at offset {pos}; the shard is corrupt") from None
+        padded = size + (-size) % _BLOCK
+        pos += _BLOCK
+        if pos + padded > size_limit:
+            raise TarFormatError(f"archive truncated inside member {_field(header[:100])!r} "
+                                 f"({size_limit - pos} of {padded} bytes)")
+        kind = header[156:157]
+        name = long_name
+        if name is None:
+            name = header[:100].split(b"\0", 1)[0].decode("utf-8", "surrogateescape")
+            if header[257:262] == b"ustar" and header[345:346] != b"\0":
+                name = _field(header[345:500]) + "/" + name
+        if kind in (b"0", b"\0", b"7"):
+            long_name = None
+            if name.endswith(EAGER_SUFFIXES):
+                yield name, os.pread(fd, size, pos)
+            else:
+                yield name, LazyMember(stream, pos, size)
+        elif kind == b"x":
+            long_name = _pax_path(os.pread(fd, size, pos)) or long_name
+        elif kind == b"L":
+            long_name = _field(os.pread(fd, size, pos))
+        else:
+            long_name = None
+        pos += padded
+
+
 def iter_tar_members(stream, lazy: bool = False) -> Iterator[tuple[str, bytes | LazyMember]]:
     """``(name, data)`` of the regular files of a tar stream, in archive order.
 
-    ``lazy=True`` on a seekable file yields :class:`LazyMember` for every member except ``*.json`` and
-    seeks past the data. One loop with few calls: this runs for every member of every shard.
+    ``lazy=True`` on a seekable local file yields :class:`LazyMember` for every member except ``*.json``
+    (read at once) without reading member data. One loop with few calls: this runs for every member of
+    every shard.
     """
-    read = stream.read
     size_limit = _file_size(stream) if lazy else None
-    lazy = size_limit is not None
+    if size_limit is not None:
+        yield from _lazy_members(stream, size_limit)
+        return
+    read = stream.read
     long_name: str | None = None
     while True:
         header = read(_BLOCK)
@@ -116,16 +165,6 @@ def iter_tar_members(stream, lazy: bool = False) -> Iterator[tuple[str, bytes | 
             name = header[:100].split(b"\0", 1)[0].decode("utf-8", "surrogateescape")
             if header[257:262] == b"ustar" and header[345:346] != b"\0":
                 name = _field(header[345:500]) + "/" + name
-        regular = kind in (b"0", b"\0", b"7")
-        if lazy and regular and not name.endswith(EAGER_SUFFIXES):
-            offset = stream.tell()
-            if offset + padded > size_limit:
-                raise TarFormatError(f"archive truncated inside member {name!r} "
-                                     f"({size_limit - offset} of {padded} bytes)")
-            stream.seek(padded, 1)
-            long_name = None
-            yield name, LazyMember(stream, offset, size)
-            continue
         block = read(padded)
         if len(block) != padded:
             raise TarFormatError(f"archive truncated inside member {name!r} ({len(block)} of {padded} bytes)")
@@ -137,7 +176,7 @@ def iter_tar_members(stream, lazy: bool = False) -> Iterator[tuple[str, bytes | 
             long_name = _field(data)
             continue
         long_name = None
-        if regular:
+        if kind in (b"0", b"\0", b"7"):
             yield name, data
 
 

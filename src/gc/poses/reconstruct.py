@@ -33,7 +33,7 @@ class ReconstructConfig:
     intrinsics: str = "auto"  # auto (given, else shared fit) | given | shared | per-frame
     square_pixels: bool = False  # fit fx = fy
     edge_threshold: float = 0.1  # reject depth samples across relative jumps above this
-    seed_edge_threshold: float = 0.05  # never seed tracks within 2 px of depth jumps above this
+    seed_edge_threshold: float = 0.05  # LK tracks keep half a window away from depth jumps above this (0 = off)
     dynamic_dilate: int = 2  # grow dynamic masks by this many pixels (object borders blend)
     max_tracks_per_window: int | None = None  # random subset per window for the optimiser
     tracker: LKConfig = field(default_factory=LKConfig)
@@ -105,10 +105,12 @@ def estimate_cameras(
     dyn = None if dynamic is None else _dilate(dynamic, cfg.dynamic_dilate)
     hidden = 0
     if tracks is None:
-        seedable = mask.copy()
+        avoid = dyn
         if cfg.seed_edge_threshold > 0:
-            seedable &= ~np.stack([depth_edges(d, cfg.seed_edge_threshold, dilate=2) for d in depth])
-        tracks = track_lk(frames, windows, dynamic=dyn, valid=seedable, cfg=cfg.tracker, progress=progress)
+            grow = max(2, cfg.tracker.win_size // 2)  # no LK window may straddle a depth jump
+            edges = np.stack([depth_edges(d, cfg.seed_edge_threshold, dilate=grow) for d in depth])
+            avoid = edges if avoid is None else avoid | edges
+        tracks = track_lk(frames, windows, dynamic=avoid, valid=mask, cfg=cfg.tracker, progress=progress)
         source = "lk"
     else:
         if tracks.num_frames != T:

@@ -102,7 +102,7 @@ class LKConfig:
     quality_level: float = 0.005  # goodFeaturesToTrack relative corner quality
     min_distance: float | None = None  # pixels between features; None = ~1.5 % of the image diagonal
     block_size: int = 5
-    win_size: int = 15  # LK window (pixels)
+    win_size: int = 11  # LK window (pixels); small windows mix less parallax across depth layers
     max_level: int = 3  # pyramid levels
     lk_iters: int = 50  # Lucas-Kanade iterations per level
     lk_eps: float = 0.001  # stop when an update is below this (pixels); loose values bias tracks backwards

@@ -11,12 +11,13 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import cv2
 import numpy as np
 import torch
 
 from .rotations import invert_pose, matrix_to_quaternion
 
-__all__ = ["write_colmap", "write_poses", "write_ply", "COLMAP_PIXEL_OFFSET"]
+__all__ = ["write_colmap", "write_poses", "write_ply", "write_reconstruction", "COLMAP_PIXEL_OFFSET"]
 
 COLMAP_PIXEL_OFFSET = 0.5  # COLMAP principal point = ours + 0.5 (pixel-centre convention)
 
@@ -150,3 +151,55 @@ def write_ply(path: str | Path, points: np.ndarray, colors: np.ndarray | None = 
                 fh.write((" ".join(vals) + "\n").encode("ascii"))
     tmp.replace(path)
     return path
+
+
+def write_reconstruction(
+    out: str | Path,
+    c2w: np.ndarray,
+    K: np.ndarray,
+    frames: np.ndarray | None,
+    cloud,
+    shared_camera: bool,
+    binary_ply: bool = True,
+    write_images: bool = True,
+    dynamic_ply: bool = True,
+    colmap_points: bool = False,
+    extra_poses: dict | None = None,
+) -> dict[str, str]:
+    """Write the whole reconstruction under ``out``; returns ``{what: path}``.
+
+    Layout: ``sparse/0/{cameras,images,points3D}.txt`` (COLMAP), ``images/frame_%05d.png``, ``poses.npz``
+    and ``poses.json`` (camera-to-world), ``points_static.ply`` (fused static cloud), and, when there are
+    dynamic points, ``points_dynamic.npz`` (``points``, ``colors``, ``frame``) plus ``dynamic/frame_%05d.ply``.
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    T = c2w.shape[0]
+    H, W = (frames.shape[1:3] if frames is not None else extra_poses["image_size"])
+    names = [f"frame_{t:05d}.png" for t in range(T)]
+    paths: dict[str, str] = {}
+    if write_images and frames is not None:
+        img_dir = out / "images"
+        img_dir.mkdir(exist_ok=True)
+        for t in range(T):
+            cv2.imwrite(str(img_dir / names[t]), cv2.cvtColor(frames[t], cv2.COLOR_RGB2BGR))
+        paths["images"] = str(img_dir)
+    pts = cloud.points if colmap_points else None
+    cols = cloud.colors if colmap_points else None
+    paths["colmap"] = str(write_colmap(out / "sparse" / "0", c2w, K, names, int(W), int(H), shared_camera, pts, cols))
+    extra = {k: v for k, v in (extra_poses or {}).items() if k != "image_size"}
+    npz, js = write_poses(out / "poses", c2w, K, names, int(W), int(H), extra)
+    paths["poses_npz"], paths["poses_json"] = str(npz), str(js)
+    paths["static_ply"] = str(write_ply(out / "points_static.ply", cloud.points, cloud.colors, binary_ply))
+    if len(cloud.dynamic_points):
+        dyn = out / "points_dynamic.npz"
+        np.savez(dyn, points=cloud.dynamic_points, colors=cloud.dynamic_colors, frame=cloud.dynamic_frame, voxel=cloud.voxel)
+        paths["dynamic_npz"] = str(dyn)
+        if dynamic_ply:
+            d = out / "dynamic"
+            d.mkdir(exist_ok=True)
+            for t in range(T):
+                p, c = cloud.dynamic_at(t)
+                write_ply(d / f"frame_{t:05d}.ply", p, c, binary_ply)
+            paths["dynamic_ply"] = str(d)
+    return paths

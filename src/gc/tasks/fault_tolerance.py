@@ -32,7 +32,7 @@ class PreemptionCheckpoint(L.Callback):
         self.handle_sigusr1 = handle_sigusr1
 
     def setup(self, trainer: L.Trainer, pl_module: L.LightningModule, stage: str) -> None:
-        on_slurm = type(trainer.strategy.cluster_environment).__name__ == "SLURMEnvironment"
+        on_slurm = type(getattr(trainer.strategy, "cluster_environment", None)).__name__ == "SLURMEnvironment"
         if self.handle_sigusr1 and not on_slurm and hasattr(signal, "SIGUSR1"):
             # treat SIGUSR1 (a common "about to be preempted" signal) like SIGTERM
             def forward(signum, frame):
@@ -52,17 +52,24 @@ class PreemptionCheckpoint(L.Callback):
 class RNGStateCheckpoint(L.Callback):
     """Save the Python/NumPy/torch RNG states in checkpoints and restore them on resume."""
 
+    @staticmethod
+    def _numpy_state() -> tuple:
+        # plain types and tensors only, so Lightning's weights_only checkpoint loading accepts it
+        name, keys, pos, has_gauss, gauss = np.random.get_state()
+        return (str(name), torch.from_numpy(keys.astype(np.int64)), int(pos), int(has_gauss), float(gauss))
+
     def state_dict(self) -> dict:
         return {
             "python": random.getstate(),
-            "numpy": np.random.get_state(),
+            "numpy": self._numpy_state(),
             "torch": torch.get_rng_state(),
             "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else [],
         }
 
     def load_state_dict(self, state_dict: dict) -> None:
         random.setstate(state_dict["python"])
-        np.random.set_state(state_dict["numpy"])
+        name, keys, pos, has_gauss, gauss = state_dict["numpy"]
+        np.random.set_state((name, keys.numpy().astype(np.uint32), pos, has_gauss, gauss))
         torch.set_rng_state(state_dict["torch"])
         if state_dict.get("cuda") and torch.cuda.is_available():
             torch.cuda.set_rng_state_all(state_dict["cuda"])

@@ -1,0 +1,62 @@
+"""Numerical parity with the released pipelines (test-only restatement in ``tests/released_reference.py``).
+
+Same tiny random components, inputs and prior; both resize paths, both focal modes, several windows with
+decode chunks that straddle window boundaries.
+"""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from transformers import CLIPImageProcessor
+
+from tests.pipeline_fixtures import ContentPrior, determ_pipe, diff_pipe, smooth_video, tiny_dirs  # noqa: F401
+from tests.released_reference import ReleasedPipeline
+
+T, WINDOW, OVERLAP, CHUNK = 7, 4, 2, 3  # windows [0,4) [2,6) [4,7); decode chunks [0,3) [3,6) [6,7)
+
+
+def _reference(pipe, svd_dir) -> ReleasedPipeline:
+    fe = CLIPImageProcessor.from_pretrained(svd_dir / "feature_extractor")
+    return ReleasedPipeline(pipe.vae, pipe.clip.image_encoder, fe, pipe.unet, pipe.scheduler, pipe.variant)
+
+
+def _compare(pipe, svd_dir, in_hw, fixed, seed=0):
+    video = smooth_video(T, *in_hw, seed=seed)
+    prior = ContentPrior()
+    kw = dict(height=64, width=64, window_size=WINDOW, overlap=OVERLAP, decode_chunk_size=CHUNK, force_fixed_focal=fixed)
+    pts, mask = pipe(video, prior, generator=torch.Generator().manual_seed(seed), progress=False, **kw)
+    ref_pts, ref_mask = _reference(pipe, svd_dir)(video, pipe.point_map_vae, prior,
+                                                   generator=torch.Generator().manual_seed(seed), **kw)
+    assert pts.shape == (T, *in_hw, 3) and mask.shape == (T, *in_hw)
+    assert mask.dtype == torch.bool
+    assert 0.05 < mask.float().mean() < 1.0 or bool(mask.all())
+    torch.testing.assert_close(pts, ref_pts, rtol=1e-6, atol=1e-6)
+    assert torch.equal(mask, ref_mask)
+    return pts, mask
+
+
+@pytest.mark.parametrize("in_hw,fixed", [((40, 56), True), ((64, 64), False)], ids=["resize-fixed", "native-per-frame"])
+def test_determ_matches_released(determ_pipe, tiny_dirs, in_hw, fixed):  # noqa: F811
+    pts, _ = _compare(determ_pipe, tiny_dirs[1], in_hw, fixed)
+    # focal modes: one (nfx, nfy) for the video, or a different one per frame
+    H, W = in_hw
+    nfx = pts[..., 0] / pts[..., 2] / torch.linspace(-1, 1, W)  # [T, H, W], constant per frame
+    per_frame = nfx[:, :, [0, -1]].mean(dim=(1, 2))
+    if fixed:
+        torch.testing.assert_close(per_frame, per_frame[:1].expand(T), rtol=1e-4, atol=1e-5)
+    else:
+        assert float(per_frame.max() - per_frame.min()) > 1e-6
+
+
+def test_diff_matches_released(diff_pipe, tiny_dirs):  # noqa: F811
+    _compare(diff_pipe, tiny_dirs[1], (40, 56), False)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("variant", ["determ", "diff"])
+@pytest.mark.parametrize("in_hw", [(40, 56), (64, 64)])
+@pytest.mark.parametrize("fixed", [True, False])
+def test_released_parity_grid(determ_pipe, diff_pipe, tiny_dirs, variant, in_hw, fixed):  # noqa: F811
+    pipe = determ_pipe if variant == "determ" else diff_pipe
+    _compare(pipe, tiny_dirs[1], in_hw, fixed, seed=1)

@@ -1,0 +1,161 @@
+"""Pose maths: rotations, Umeyama, intrinsics fit, depth sampling, windows, robust losses, metrics."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from gcrafter.geometry import depth_to_points
+from gcrafter.poses.intrinsics import estimate_intrinsics
+from gcrafter.poses.metrics import trajectory_errors
+from gcrafter.poses.observations import sample_depth
+from gcrafter.poses.residuals import robust_loss, robust_weight
+from gcrafter.poses.rotations import (
+    axis_angle_to_matrix,
+    invert_pose,
+    make_pose,
+    matrix_to_axis_angle,
+    matrix_to_quaternion,
+    matrix_to_rotation_6d,
+    quaternion_to_matrix,
+    rotate_axis_angle,
+    rotation_6d_to_matrix,
+    rotation_angle_deg,
+    umeyama,
+)
+from gcrafter.poses.tracks import make_windows
+
+
+def _random_rotations(n: int, seed: int = 0) -> torch.Tensor:
+    g = torch.Generator().manual_seed(seed)
+    w = torch.randn(n, 3, generator=g, dtype=torch.float64)
+    w = w / w.norm(dim=-1, keepdim=True) * torch.rand(n, 1, generator=g, dtype=torch.float64) * np.pi
+    return axis_angle_to_matrix(w)
+
+
+def test_axis_angle_round_trip_and_orthonormal():
+    R = _random_rotations(64)
+    assert torch.allclose(R @ R.transpose(1, 2), torch.eye(3, dtype=torch.float64).expand(64, 3, 3), atol=1e-12)
+    assert torch.allclose(torch.det(R), torch.ones(64, dtype=torch.float64), atol=1e-12)
+    assert torch.allclose(axis_angle_to_matrix(matrix_to_axis_angle(R)), R, atol=1e-9)
+    # a known rotation: 90 degrees about z maps x to y
+    Rz = axis_angle_to_matrix(torch.tensor([0.0, 0.0, np.pi / 2], dtype=torch.float64))
+    assert torch.allclose(Rz @ torch.tensor([1.0, 0, 0], dtype=torch.float64), torch.tensor([0.0, 1, 0], dtype=torch.float64), atol=1e-12)
+
+
+def test_axis_angle_gradient_finite_at_zero_and_vector_rotation():
+    w = torch.zeros(3, dtype=torch.float64, requires_grad=True)
+    axis_angle_to_matrix(w)[0, 1].backward()
+    assert torch.isfinite(w.grad).all() and abs(float(w.grad[2]) + 1.0) < 1e-12  # dR01/dwz = -1
+    ws = torch.randn(10, 3, dtype=torch.float64)
+    v = torch.randn(10, 3, dtype=torch.float64)
+    assert torch.allclose(rotate_axis_angle(ws, v), (axis_angle_to_matrix(ws) @ v[..., None])[..., 0], atol=1e-12)
+
+
+def test_quaternions_including_half_turns():
+    R = torch.cat([_random_rotations(32, 1), axis_angle_to_matrix(torch.tensor([[np.pi, 0, 0], [0, np.pi, 0], [0, 0, np.pi]], dtype=torch.float64))])
+    q = matrix_to_quaternion(R)
+    assert torch.allclose(q.norm(dim=-1), torch.ones(len(q), dtype=torch.float64))
+    assert (q[:, 0] >= 0).all()
+    assert torch.allclose(quaternion_to_matrix(q), R, atol=1e-10)
+    assert torch.allclose(matrix_to_quaternion(torch.eye(3, dtype=torch.float64)), torch.tensor([1.0, 0, 0, 0], dtype=torch.float64))
+
+
+def test_rotation_6d_and_pose_inverse():
+    R = _random_rotations(16, 2)
+    assert torch.allclose(rotation_6d_to_matrix(matrix_to_rotation_6d(R)), R, atol=1e-12)
+    P = make_pose(R, torch.randn(16, 3, dtype=torch.float64))
+    assert torch.allclose(invert_pose(P) @ P, torch.eye(4, dtype=torch.float64).expand(16, 4, 4), atol=1e-12)
+    assert torch.allclose(rotation_angle_deg(axis_angle_to_matrix(torch.tensor([0.3, 0, 0], dtype=torch.float64))),
+                          torch.tensor(np.rad2deg(0.3), dtype=torch.float64))
+
+
+@pytest.mark.parametrize("with_scale", [False, True])
+def test_umeyama_recovers_transform(with_scale):
+    g = torch.Generator().manual_seed(3)
+    src = torch.randn(50, 3, generator=g, dtype=torch.float64)
+    R = _random_rotations(1, 4)[0]
+    s_true = 2.5 if with_scale else 1.0
+    t = torch.tensor([0.3, -1.0, 2.0], dtype=torch.float64)
+    dst = s_true * src @ R.T + t
+    s, Rh, th = umeyama(src, dst, with_scale=with_scale)
+    assert abs(float(s) - s_true) < 1e-10
+    assert torch.allclose(Rh, R, atol=1e-10) and torch.allclose(th, t, atol=1e-10)
+    # weights: a gross outlier with zero weight changes nothing
+    dst2 = dst.clone()
+    dst2[0] += 100.0
+    w = torch.ones(50, dtype=torch.float64)
+    w[0] = 0
+    _, Rw, tw = umeyama(src, dst2, w, with_scale=with_scale)
+    assert torch.allclose(Rw, R, atol=1e-10) and torch.allclose(tw, t, atol=1e-9)
+
+
+def test_estimate_intrinsics_shared_per_frame_square():
+    H, W = 24, 32
+    K = torch.tensor([[30.0, 28.0, 15.2, 11.9], [33.0, 31.0, 16.0, 12.5]], dtype=torch.float64)
+    depth = 1.0 + torch.rand(2, H, W, dtype=torch.float64)
+    pm = depth_to_points(depth, K)  # [2, H, W, 3]
+    mask = torch.ones(2, H, W, dtype=torch.bool)
+    mask[:, :3] = False  # invalid rows are ignored
+    pm[:, :3] = float("nan")
+    Kf = estimate_intrinsics(pm, mask, shared=False)
+    assert torch.allclose(Kf, K, atol=1e-8)
+    Ks = estimate_intrinsics(pm[:1].expand(2, H, W, 3), mask, shared=True)
+    assert Ks.shape == (2, 4) and torch.allclose(Ks[1], K[0], atol=1e-8)
+    sq = torch.tensor([[29.0, 29.0, 15.5, 11.5]], dtype=torch.float64)
+    Kq = estimate_intrinsics(depth_to_points(depth[:1], sq), None, shared=True, square=True)
+    assert torch.allclose(Kq, sq, atol=1e-8)
+    with pytest.raises(ValueError, match="fewer than 10 valid"):
+        estimate_intrinsics(pm, torch.zeros_like(mask), shared=True)
+
+
+def test_sample_depth_bilinear_validity_and_edges():
+    depth = torch.tensor([[[1.0, 2.0, 3.0], [2.0, 3.0, 4.0], [3.0, 4.0, 50.0]]], dtype=torch.float64)  # [1, 3, 3]
+    valid = torch.ones(1, 3, 3, dtype=torch.bool)
+    uv = torch.tensor([[0.5, 0.5], [1.0, 0.25], [1.5, 1.5], [2.0, 2.0], [-0.1, 0.0], [0.2, 2.2]], dtype=torch.float64)
+    f = torch.zeros(len(uv), dtype=torch.long)
+    z, ok = sample_depth(depth, valid, f, uv, edge_threshold=100.0)
+    assert ok[:4].all() and not ok[4:].any()  # outside the image
+    assert abs(float(z[0]) - 2.0) < 1e-12 and abs(float(z[1]) - 2.25) < 1e-12
+    assert abs(float(z[3]) - 50.0) < 1e-12  # the last pixel centre itself is inside
+    _, ok_edge = sample_depth(depth, valid, f, uv, edge_threshold=0.5)
+    assert not ok_edge[2]  # neighbours 3, 4, 4, 50 straddle a jump
+    valid[0, 0, 0] = False
+    _, ok_mask = sample_depth(depth, valid, f, uv, edge_threshold=100.0)
+    assert not ok_mask[0] and ok_mask[1] and ok_mask[2]  # an invalid neighbour rejects only samples using it
+
+
+def test_make_windows():
+    assert make_windows(10, 12, 6) == [(0, 10)]
+    assert make_windows(24, 12, 6) == [(0, 12), (6, 18), (12, 24)]
+    w = make_windows(110, 12, 6)
+    assert w[0] == (0, 12) and w[-1][1] == 110 and all(b - a <= 12 for a, b in w)
+    assert all(w[i + 1][0] - w[i][0] == 6 for i in range(len(w) - 1))
+    assert all(w[i][1] - w[i + 1][0] >= 6 for i in range(len(w) - 1))  # overlaps hold 6 frames
+    with pytest.raises(ValueError, match="--overlap"):
+        make_windows(20, 12, 12)
+
+
+@pytest.mark.parametrize("kind", ["huber", "cauchy", "l2"])
+def test_robust_weight_matches_loss_gradient(kind):
+    r2 = torch.tensor([0.01, 0.5, 1.0, 4.0, 25.0], dtype=torch.float64, requires_grad=True)
+    robust_loss(r2, kind, 1.0).sum().backward()
+    assert torch.allclose(robust_weight(r2.detach(), kind, 1.0), 2 * r2.grad, atol=1e-12)
+
+
+def test_trajectory_errors_invariant_to_similarity():
+    from gcrafter.poses.synthetic import make_trajectory
+
+    gt = make_trajectory("orbit", 12)
+    S = np.eye(4)
+    S[:3, :3] = axis_angle_to_matrix(torch.tensor([0.2, -0.5, 0.1], dtype=torch.float64)).numpy()
+    S[:3, 3] = [1.0, 2.0, -3.0]
+    est = S @ gt
+    est[:, :3, 3] *= 0.5  # a global scale (and the similarity) leave every error at zero
+    err = trajectory_errors(est, gt)
+    assert err["ate"] < 1e-9 and err["rre_deg"] < 1e-6 and err["are_deg"] < 1e-6 and err["rte"] < 1e-9
+    assert abs(err["scale"] - 2.0) < 1e-9
+    noisy = gt.copy()
+    noisy[5, :3, 3] += 0.1
+    assert trajectory_errors(noisy, gt)["ate"] > 0.01
