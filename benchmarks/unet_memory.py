@@ -33,7 +33,11 @@ import time
 import torch
 
 from gcrafter.models.edm import EDMDenoiser
-from gcrafter.models.unet import UNetSpatioTemporalConditionModelVid2vid, temporal_parameters, tiny_unet_config
+from gcrafter.models.unet import (
+    UNetSpatioTemporalConditionModelVid2vid,
+    temporal_parameters,
+    tiny_unet_config,
+)
 
 
 def build(device: str, checkpointing: bool) -> tuple[EDMDenoiser, torch.optim.Optimizer]:

@@ -52,8 +52,9 @@ def parse_options(items: list[str]) -> dict:
     return options
 
 
-def print_summary(result: BuildResult, out_dir: Path, file=sys.stdout) -> None:
-    """Shards written/reused, totals and skipped frames by reason."""
+def print_summary(result: BuildResult, out_dir: Path, file=None) -> None:
+    """Shards written/reused, totals and skipped frames by reason (to ``file``, default stdout)."""
+    file = file or sys.stdout
     m = result.manifest
     split = m["build"]["split"]
     t = m["splits"][split]["totals"]

@@ -73,13 +73,15 @@ def write_mp4(path: Path, frames: torch.Tensor, fps: float = 24.0) -> Path:
 
 
 def read_all_frames(path: Path) -> torch.Tensor:
-    """All frames of a video file as ``[T, 3, H, W]`` floats (the decoder's own output)."""
+    """All frames of a video file as ``[T, 3, H, W]`` floats, in the memory layout of the released ``run.py``
+    (``torch.tensor(frames [T, H, W, 3]).permute(0, 3, 1, 2)``, as :class:`VideoFileSource` yields them; the
+    resampling kernels round differently for other layouts)."""
     cap = cv2.VideoCapture(str(path))
     out = []
     while True:
         ok, frame = cap.read()
         if not ok:
             break
-        out.append(torch.from_numpy(cv2.cvtColor(frame, cv2.COLOR_BGR2RGB)).permute(2, 0, 1).float() / 255)
+        out.append(cv2.cvtColor(frame, cv2.COLOR_BGR2RGB))
     cap.release()
-    return torch.stack(out)
+    return torch.from_numpy(np.stack(out)).float().div(255).permute(0, 3, 1, 2)

@@ -110,3 +110,39 @@ def test_vae_from_and_missing_vae_are_clear(tmp_path):
         _task(UNetStage1Task, tmp_path, vae_from=str(tmp_path / "empty"))
     with pytest.raises(ValueError, match="vae_stage2"):
         UNetStage1Task(svd=TINY_SVD, unet=TINY_UNET, prior=None, optimizer=adamw(), init_from=None)
+
+
+def test_validation_logs_metrics_and_visuals(tmp_path):
+    from lightning.pytorch.loggers import TensorBoardLogger
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from gcrafter.tasks.unet_visuals import UNetVisualizer, disparity_video
+
+    task = _task(UNetStage1Task, write_vae_export(tmp_path / "vae"), "determ")
+    batches = [tiny_batch(B=1, T=2, seed=0)]
+    logger = TensorBoardLogger(tmp_path, name="tb", version="")
+    trainer = L.Trainer(accelerator="cpu", max_steps=1, limit_val_batches=1, val_check_interval=1, logger=logger,
+                        enable_checkpointing=False, enable_progress_bar=False, enable_model_summary=False,
+                        callbacks=[UNetVisualizer(every_n_steps=1)])
+    trainer.fit(task, _loader(batches), _loader(batches))
+    for key in ("val/rel_p", "val/delta_p", "val/rel_d", "val/delta_d", "val/edm"):
+        assert key in trainer.callback_metrics, key
+    acc = EventAccumulator(str(tmp_path / "tb")).Reload()
+    assert "visuals/grid" in acc.Tags()["images"]
+    video = disparity_video(task.latest_visuals)
+    assert video.shape == (1, 2, 3, 16, 64) and 0 <= float(video.min()) and float(video.max()) <= 1
+
+
+def test_checkpoints_leave_out_frozen_networks_and_resume(tmp_path):
+    task = _task(UNetStage1Task, write_vae_export(tmp_path / "vae"), "determ")
+    batches = [tiny_batch(B=1, T=2, seed=0)]
+    trainer = _trainer(tmp_path, max_steps=1, limit_val_batches=0)
+    trainer.fit(task, _loader(batches))
+    trainer.save_checkpoint(tmp_path / "last.ckpt")
+    ckpt = torch.load(tmp_path / "last.ckpt", weights_only=False)
+    keys = ckpt["state_dict"].keys()
+    assert any(k.startswith("unet.") for k in keys)
+    assert not any(k.startswith(("svd_vae.", "clip.", "pmap_vae.")) for k in keys)
+    again = _task(UNetStage1Task, tmp_path / "vae", "determ")
+    _trainer(tmp_path, max_steps=2, limit_val_batches=0).fit(again, _loader(batches), ckpt_path=tmp_path / "last.ckpt")
+    assert again.global_step == 2

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import functools
 import json
 from pathlib import Path
 
 import pytest
+import torch
 from omegaconf import OmegaConf
 
 from gcrafter.cli.sweep_summary import main as sweep_summary
@@ -63,7 +65,10 @@ def test_sweep_lists_the_five_rows(tmp_path):
     assert s2.init_from == f"{tmp_path}/ms/r4_full"
 
 
-@pytest.mark.parametrize("row", ABLATION_ROWS)
+@pytest.mark.parametrize("row", [
+    "r1_cuboid", "r5_no_alignment",  # default run: cuboid + no temporal layers; no L_identity (r4 runs below)
+    *(pytest.param(r, marks=pytest.mark.slow) for r in ("r2_decoupled", "r3_no_ms", "r4_full")),
+])
 def test_ablation_rows_fast_dev_run(row, shards, tmp_path):
     cfg = compose_vae(["+experiment=vae_stage1", f"+vae_ablation={row}", *quick_overrides(tmp_path, shards)], False)
     metrics = train(cfg)
@@ -74,13 +79,52 @@ def test_ablation_rows_fast_dev_run(row, shards, tmp_path):
     assert json.loads((export / "config.json").read_text())["in_channels"] == (5 if row == "r1_cuboid" else 4)
 
 
-def test_stage2_fast_dev_run_from_stage1_run(shards, tmp_path):
-    train(compose_vae(["+experiment=vae_stage1", *quick_overrides(tmp_path / "s1", shards)], False))
-    cfg = compose_vae(["+experiment=vae_stage2", f"init_from={tmp_path}/s1/run",
-                       *quick_overrides(tmp_path / "s2", shards, "stage.quickstart.frames=[2,3]")], False)
-    metrics = train(cfg)
-    assert "val/rel_p" in metrics and "train/identity" not in metrics
-    assert (tmp_path / "s2" / "run" / "export" / "point_map_vae" / "config.json").is_file()
+def _task_from(ckpt: dict):
+    from gcrafter.tasks.vae import VAEStage1Task
+
+    hp = {k: v for k, v in ckpt["hyper_parameters"].items() if k not in ("optimizer", "scheduler", "init_from")}
+    return VAEStage1Task(optimizer=functools.partial(torch.optim.AdamW, lr=1e-4), **hp)
+
+
+def _short(tmp_path, shards, steps: int, *extra: str) -> list[str]:
+    """Quickstart on the test shards without fast_dev_run: a few steps, validation every 2 (run.json written)."""
+    over = [o for o in quick_overrides(tmp_path, shards) if "fast_dev_run" not in o and "paths.run_dir" not in o]
+    return [*over, f"stage.quickstart.max_steps={steps}", "stage.quickstart.val_every=2",
+            "trainer.log_every_n_steps=1", *extra]
+
+
+def test_short_quickstart_chain_finds_stage1_automatically(shards, tmp_path):
+    """Stage 1 for 4 steps, then stage 2 with init_from=auto: the newest finished quickstart vae_stage1 run."""
+    s1_dir = tmp_path / "outputs" / "vae_stage1" / "run"
+    m1 = train(compose_vae(["+experiment=vae_stage1", *_short(tmp_path, shards, 4, f"paths.run_dir={s1_dir}")], False))
+    assert {"val/rel_p", "val/rel_p_first", "train/grad_norm", "train/lr", "train/frames_per_s"} <= set(m1)
+    assert json.loads((s1_dir / "run.json").read_text())["status"] == "finished"
+    ckpt = torch.load(s1_dir / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=False)
+    assert not any(k.startswith("svd_vae.") for k in ckpt["state_dict"])  # the frozen SVD VAE is not stored
+    assert all(isinstance(v, (str, int, float, bool, list, dict, type(None))) for v in ckpt["hyper_parameters"].values())
+    task = _task_from(ckpt)
+    task.on_load_checkpoint(ckpt)
+    task.load_state_dict(ckpt["state_dict"], strict=True)
+    s2_dir = tmp_path / "outputs" / "vae_stage2" / "run"
+    cfg = compose_vae(["+experiment=vae_stage2", *_short(tmp_path, shards, 2, f"paths.run_dir={s2_dir}",
+                                                          "stage.quickstart.frames=[2,3]")], False)
+    assert cfg.init_from == "auto"
+    m2 = train(cfg)
+    assert "val/rel_p" in m2 and "train/identity" not in m2
+    info = json.loads((s2_dir / "run.json").read_text())
+    assert info["init_from"] == str(s1_dir / "export")
+    assert (s2_dir / "export" / "point_map_vae" / "config.json").is_file()
+
+
+@pytest.mark.slow
+def test_quickstart_stages_end_to_end(tmp_path):
+    """The documented quickstart: both stages with their quickstart sizes on the built-in synthetic shards."""
+    s1 = train(compose_vae(["+experiment=vae_stage1", "preset=quickstart", f"paths.root_dir={tmp_path}",
+                            f"paths.run_dir={tmp_path}/outputs/vae_stage1/run"], False))
+    assert s1["val/rel_p"] < s1["val/rel_p_first"], s1
+    s2 = train(compose_vae(["+experiment=vae_stage2", "preset=quickstart", f"paths.root_dir={tmp_path}",
+                            f"paths.run_dir={tmp_path}/outputs/vae_stage2/run"], False))
+    assert s2["val/rel_p"] <= s2["val/rel_p_first"] + 1e-6, s2
 
 
 def test_sweep_summary_gathers_runs(tmp_path, capsys):

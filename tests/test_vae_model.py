@@ -197,3 +197,16 @@ def test_load_svd_vae_tiny_and_local_folder(tmp_path):
         load_svd_vae(svd_dir=tmp_path / "missing")
     with pytest.raises(ValueError, match="exactly one"):
         load_svd_vae()
+
+
+def test_zeroed_temporal_side_taps_leave_single_frames_unchanged():
+    model = _randomised(PointMapVAE(**TINY_PMAP_VAE)).eval()
+    z = torch.randn(2, 4, 8, 16)
+    with torch.no_grad():
+        before = model.decode(z, num_frames=1)
+        model.zero_temporal_side_taps()
+        after = model.decode(z, num_frames=1)
+    for a, b in zip(before, after):
+        torch.testing.assert_close(a, b)
+    convs = [m for n, m in model.decoder.named_modules() if isinstance(m, torch.nn.Conv3d)]
+    assert convs and all(float(c.weight[:, :, [0, 2]].abs().sum()) == 0 for c in convs)

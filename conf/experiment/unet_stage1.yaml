@@ -14,3 +14,8 @@ stage:
     batch_size: 2
     frames: [1, 4]
     val_every: 15
+callbacks:
+  visuals:                      # grids + point cloud (+ a disparity video when moviepy is installed)
+    _target_: gcrafter.tasks.unet_visuals.UNetVisualizer
+    every_n_steps: ${trainer.val_check_interval}
+    tag: visuals

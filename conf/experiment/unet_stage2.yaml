@@ -14,3 +14,8 @@ stage:
     batch_size: 1
     frames: [2, 8]
     val_every: 10
+callbacks:
+  visuals:                      # grids + point cloud (+ a disparity video when moviepy is installed)
+    _target_: gcrafter.tasks.unet_visuals.UNetVisualizer
+    every_n_steps: ${trainer.val_check_interval}
+    tag: visuals

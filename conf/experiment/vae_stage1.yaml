@@ -9,8 +9,8 @@ stage:
   batch_size: 64
   frames: [1, 1]
   val_every: 1000
-  quickstart:
-    max_steps: 150
-    batch_size: 4
+  quickstart:              # tiny models, 64x128 synthetic frames, 2 CPU cores: a few minutes
+    max_steps: 100
+    batch_size: 2
     frames: [1, 1]
-    val_every: 50
+    val_every: 25

@@ -9,8 +9,8 @@ stage:
   batch_size: 8
   frames: [1, 8]
   val_every: 1000
-  quickstart:
-    max_steps: 60
+  quickstart:              # tiny models, 64x128 synthetic clips, 2 CPU cores: a few minutes
+    max_steps: 40
     batch_size: 1
     frames: [2, 4]
     val_every: 20

@@ -7,7 +7,7 @@
     gcrafter-infer --benchmark BENCH/NAME --out PRED [...]     # <PRED>/<NAME>/<seq>/<st>_<ed>_rgb.npz, resumable
     gcrafter-infer --write-tiny-models DIR                     # DIR/model + DIR/svd, tiny random, released layouts
 
-Writes ``<name>.npz`` (``point_map`` float16 [T, H, W, 3], ``mask`` bool [T, H, W], plus ``intrinsics`` [T, 4]
+Bad input is reported before any model is loaded (set ``GCRAFTER_DEBUG=1`` for tracebacks). Writes ``<name>.npz`` (``point_map`` float16 [T, H, W, 3], ``mask`` bool [T, H, W], plus ``intrinsics`` [T, 4]
 pixels, ``nf`` [T, 2] and ``focal`` [T]), ``<name>_disp.mp4`` and ``<name>_ply/<name>_<frame>.ply``. Bad input
 ends with a one-line error naming the problem and exit code 2.
 """
@@ -18,6 +18,7 @@ import argparse
 import json
 import logging
 import math
+import os
 import sys
 import tempfile
 import time
@@ -27,7 +28,13 @@ import numpy as np
 import torch
 
 from gcrafter.export import StreamingNpzWriter, npz_is_complete, write_disparity_video, write_ply
-from gcrafter.pipeline import GeometryCrafterPipeline, InferenceOptions, InputError, open_source, processing_size
+from gcrafter.pipeline import (
+    GeometryCrafterPipeline,
+    InferenceOptions,
+    InputError,
+    open_source,
+    processing_size,
+)
 from gcrafter.pipeline.recovery import intrinsics_from_nf
 from gcrafter.pipeline.resize import upsample_results
 from gcrafter.pipeline.sources import DownsampledSource, FrameSource
@@ -151,6 +158,18 @@ def _check_aspect(source: FrameSource, prior_name: str) -> None:
 # -- one video ---------------------------------------------------------------------------------------------
 
 
+def open_checked(video: str | Path, args, settings: dict | None = None) -> tuple[FrameSource, FrameSource]:
+    """``(base, source)``: the frames as read and as fed to the pipeline (after ``--downsample-ratio``), checked
+    for readability, frame count and (with the MoGe prior) aspect ratio before any model is loaded."""
+    settings = settings or {}
+    base = open_source(video, args.process_stride, args.process_length)
+    ratio = settings.get("downsample_ratio", args.downsample_ratio or 1.0)
+    source = DownsampledSource(base, ratio) if ratio > 1.0 else base
+    _check_aspect(source, args.prior)
+    source.count()
+    return base, source
+
+
 def run_video(
     pipe: GeometryCrafterPipeline,
     prior,
@@ -159,14 +178,12 @@ def run_video(
     args,
     settings: dict | None = None,
     exports: bool = True,
+    sources: tuple[FrameSource, FrameSource] | None = None,
 ) -> dict:
     """Infer one video into ``npz_path`` (+ exports next to it); returns a summary dict."""
     settings = settings or {}
-    base = open_source(video, args.process_stride, args.process_length)
+    base, source = sources or open_checked(video, args, settings)
     H0, W0 = base.height, base.width
-    ratio = settings.get("downsample_ratio", args.downsample_ratio or 1.0)
-    source = DownsampledSource(base, ratio) if ratio > 1.0 else base
-    _check_aspect(source, args.prior)
     T = source.count()
     if "height" in settings:
         h, w = processing_size(source.height, source.width, settings["height"], settings["width"])
@@ -283,6 +300,10 @@ def _validate(args, parser: argparse.ArgumentParser) -> None:
         parser.error("--out is required")
     if args.benchmark and (args.height or args.width or args.max_res or args.downsample_ratio):
         parser.error("--benchmark uses the released per-dataset sizes; drop --height/--width/--max-res/--downsample-ratio")
+    if (args.height is None) != (args.width is None):
+        parser.error("--height and --width go together")
+    if args.height is not None and args.max_res is not None:
+        parser.error("give either --height/--width or --max-res, not both")
     if args.ply_every < 0:
         parser.error(f"--ply-every must be >= 0, got {args.ply_every}")
     if args.downsample_ratio is not None and not math.isfinite(args.downsample_ratio):
@@ -306,18 +327,21 @@ def main(argv: list[str] | None = None) -> int:
                 raise InputError(f"{args.video}: no such file or folder")
             if args.benchmark and not Path(args.benchmark).is_dir():
                 raise InputError(f"--benchmark {args.benchmark}: no such folder")
+            out = Path(args.out)
+            sources = open_checked(args.video, args) if args.video else None
             prior = load_prior(args)
             pipe = load_pipeline(args, Path(tmp))
-            out = Path(args.out)
             if args.benchmark:
                 result = run_benchmark(pipe, prior, Path(args.benchmark), out, args)
                 print(json.dumps(result))
                 return 1 if result["failed"] else 0
             src_name = Path(args.video).stem if Path(args.video).is_file() else Path(args.video).name
-            summary = run_video(pipe, prior, args.video, out / f"{src_name}.npz", args)
+            summary = run_video(pipe, prior, args.video, out / f"{src_name}.npz", args, sources=sources)
             print(json.dumps(summary))
             return 0
     except (InputError, FileNotFoundError, PriorUnavailable, _Exit, ValueError) as e:
+        if os.environ.get("GCRAFTER_DEBUG"):
+            raise
         msg = str(e).splitlines()[0] if str(e) else type(e).__name__
         print(f"gcrafter-infer: error: {msg}", file=sys.stderr)
         return 2

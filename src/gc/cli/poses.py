@@ -64,7 +64,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--optimize-focal", action="store_true", help="optimise one shared focal scale")
     g.add_argument("--optimize-depth-scale", action="store_true", help="optimise a depth scale per frame (flicker)")
     g.add_argument("--solver", default="lm", choices=["lm", "adam"], help="Levenberg-Marquardt, or Adam then L-BFGS")
-    g.add_argument("--loss", default="huber", choices=["huber", "cauchy", "l2"], help="robust loss")
+    g.add_argument("--loss", default="cauchy", choices=["huber", "cauchy", "l2"], help="robust loss")
     g.add_argument("--delta", type=float, default=1.0, help="robust loss scale (pixels)")
     g.add_argument("--depth-weight", type=float, default=0.1, help="weight of the relative-depth residual")
     g.add_argument("--iters", type=int, default=None, help="LM iterations (default 50) or Adam iterations (300)")

@@ -113,17 +113,16 @@ class BatchBuffer:
         return out
 
 
-_SCRATCH: dict[tuple, np.ndarray] = {}  # per-process reusable work arrays (no page faults per clip)
+_SCRATCH: dict[str, np.ndarray] = {}  # per-process reusable flat work arrays (no page faults per clip)
 
 
 def _scratch(name: str, shape: tuple, dtype) -> np.ndarray:
-    key = (name, shape, np.dtype(dtype).str)
-    arr = _SCRATCH.get(key)
-    if arr is None:
-        if len(_SCRATCH) > 32:
-            _SCRATCH.clear()
-        arr = _SCRATCH[key] = np.empty(shape, dtype)
-    return arr
+    """A reusable ``shape`` view of one growing flat buffer per ``name`` (one buffer, whatever T is)."""
+    size = int(np.prod(shape))
+    flat = _SCRATCH.get(name)
+    if flat is None or flat.dtype != np.dtype(dtype) or flat.size < size:
+        flat = _SCRATCH[name] = np.empty(size, dtype)
+    return flat[:size].reshape(shape)
 
 
 def _depth_into(codes: np.ndarray, lut: np.ndarray, out: torch.Tensor, scale: float | None) -> float:

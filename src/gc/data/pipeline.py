@@ -193,7 +193,7 @@ class _Filler:
             return None
         batch = buf.batch()
         if b < B:
-            batch = {k: (v[:b] if k != "key" else v[:b]) for k, v in batch.items()}
+            batch = {k: v[:b] for k, v in batch.items()}
         return batch
 
 

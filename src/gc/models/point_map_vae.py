@@ -156,6 +156,21 @@ class PointMapVAE(ModelMixin, ConfigMixin):
         for _, param in self.temporal_parameters():
             param.requires_grad_(False)
 
+    @torch.no_grad()
+    def zero_temporal_side_taps(self) -> None:
+        """Zero the previous/next-frame taps of every temporal ``Conv3d((3, 1, 1))``.
+
+        Single-frame training (VAE stage 1) only ever sees the centre tap (the others multiply zero padding),
+        so the side taps would stay at their random initialisation; zeroed, the clip decoder starts close to
+        the per-frame decoder (the temporal GroupNorms still pool their statistics over the clip).
+        """
+        for name, module in self.decoder.named_modules():
+            if isinstance(module, nn.Conv3d) and module.kernel_size[0] == 3 and any(
+                marker in f"decoder.{name}" for marker in TEMPORAL_PARAM_MARKERS
+            ):
+                module.weight[:, :, 0].zero_()
+                module.weight[:, :, 2].zero_()
+
     def temporal_layers_enabled(self) -> bool:
         """False once :meth:`disable_temporal_layers` has run (all mixers purely spatial)."""
         mixes = [p for n, p in self.temporal_parameters() if n.endswith("mix_factor")]

@@ -133,6 +133,7 @@ class GeometryCrafterPipeline:
         self.scheduler = components.scheduler
         self.timer = StageTimer(self.device)
         self.prior_nonfinite = 0  # prior points marked invalid because they were not finite
+        self.max_buffered_frames = 0  # most frames of conditioning held at once in the last run
 
     # -- construction ------------------------------------------------------------------------------------
 
@@ -216,6 +217,7 @@ class GeometryCrafterPipeline:
         whole = opts.whole_video if opts.whole_video is not None else len(plan.spans) == 1
         self.timer.reset()
         self.prior_nonfinite = 0
+        self.max_buffered_frames = 0
         log.info("%d frames %dx%d, processing %dx%d, %d window(s) of %d (overlap %d), %s, %s", T, H, W, h, w,
                  len(plan.spans), plan.window, plan.overlap, self.variant, "one pass" if whole else "two passes")
         with tempfile.TemporaryDirectory(prefix="gcrafter-", dir=opts.tmp_dir) as tmp:
@@ -381,6 +383,7 @@ class _Run:
                 buf["e"].append(em)
                 state["end"] += frames.shape[0]
                 enc_bar.update(frames.shape[0])
+                p.max_buffered_frames = max(p.max_buffered_frames, state["end"] - state["start"])
             cat = {k: torch.cat(x) for k, x in buf.items()}
             a, b = s - state["start"], e - state["start"]
             return (cat["v"][a:b][None].to(p.device), cat["p"][a:b][None].to(p.device), cat["e"][a:b][None].to(p.device))

@@ -173,12 +173,16 @@ class PriorStatsAccumulator:
                 picks.append(None if j < 0 else float(torch.kthvalue(zv, zv.numel() - j).values))
             self.order_z.append((picks[0], picks[1]))
 
-    def result(self) -> PriorStats:
+    def norm(self) -> torch.Tensor:
+        """The whole-video mean valid depth (float32 scalar, clipped to >= 1e-3)."""
         if self.count == 0:
-            raise RuntimeError("PriorStatsAccumulator.result: no frames were added")
+            raise RuntimeError("PriorStatsAccumulator: no frames were added")
         mean_z = self.sum_z / self.count
         mean_v = self.sum_valid / self.count
-        norm = torch.tensor(mean_z / (mean_v + 1e-8), dtype=torch.float32).clip(min=1e-3)
+        return torch.tensor(mean_z / (mean_v + 1e-8), dtype=torch.float32).clip(min=1e-3)
+
+    def disparity_range(self, norm: torch.Tensor) -> tuple[float, float]:
+        """``robust_min_max`` of the normalised disparity, from the kept order statistics."""
         one = torch.ones((), dtype=torch.float32)
 
         def disp(z: float | None) -> float:
@@ -186,9 +190,11 @@ class PriorStatsAccumulator:
                 return 0.0
             return float(_disparity(torch.tensor(z, dtype=torch.float32), one, norm))
 
-        lows = [disp(a) for a, _ in self.order_z]
-        highs = [disp(b) for _, b in self.order_z]
-        return PriorStats(norm, min(lows), max(highs))
+        return min(disp(a) for a, _ in self.order_z), max(disp(b) for _, b in self.order_z)
+
+    def result(self) -> PriorStats:
+        norm = self.norm()
+        return PriorStats(norm, *self.disparity_range(norm))
 
 
 def apply_prior_stats(points: torch.Tensor, mask: torch.Tensor, stats: PriorStats) -> PriorMaps:

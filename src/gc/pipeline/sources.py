@@ -3,6 +3,8 @@
 Every source yields float32 RGB chunks ``[n, 3, H, W]`` in [0, 1] in frame order, as many times as asked
 (a long video is read once per pass), after ``process_stride`` (keep every k-th frame) and
 ``process_length`` (keep the first N kept frames, -1 = all), as the released ``run.py``. ``count()`` is exact.
+Decoded chunks keep the memory layout of the released ``run.py`` (``[n, H, W, 3]`` frames permuted to
+``[n, 3, H, W]``): the resampling kernels round differently for other layouts.
 """
 
 from __future__ import annotations

@@ -2,11 +2,11 @@
 
 ``write_tiny_components(root)`` writes, with ``save_pretrained``:
 
-    root/model/point_map_vae/   PointMapVAE (2 levels, 32/64 channels)
+    root/model/point_map_vae/   PointMapVAE (3 levels, 32-64 channels, x4 downsampling)
     root/model/unet_determ/     UNetSpatioTemporalConditionModelVid2vid, 8 input channels
     root/model/unet_diff/       the same with 12 input channels
     root/svd/model_index.json   Stable Video Diffusion layout
-    root/svd/vae/               AutoencoderKLTemporalDecoder (diffusers' SVD test config, x2 downsampling)
+    root/svd/vae/               AutoencoderKLTemporalDecoder (3 levels, 32-64 channels, x4 downsampling)
     root/svd/image_encoder/     CLIPVisionModelWithProjection (32-d embeddings)
     root/svd/feature_extractor/ CLIPImageProcessor
     root/svd/scheduler/         EulerDiscreteScheduler with SVD-xt's configuration
@@ -23,19 +23,28 @@ from pathlib import Path
 import torch
 from diffusers import AutoencoderKLTemporalDecoder, EulerDiscreteScheduler
 
-from gcrafter.models import TINY_SVD_VAE_CONFIG, PointMapVAE
+from gcrafter.models import PointMapVAE
 from gcrafter.models.conditioning import TINY_CLIP_CONFIG, ClipFrameEncoder
 from gcrafter.models.unet import UNetSpatioTemporalConditionModelVid2vid, tiny_unet_config
 
-__all__ = ["SVD_XT_SCHEDULER_CONFIG", "TINY_PMAP_VAE_CONFIG", "write_tiny_components"]
+__all__ = ["SVD_XT_SCHEDULER_CONFIG", "TINY_PMAP_VAE_CONFIG", "TINY_SVD_VAE", "write_tiny_components"]
 
+# x4 downsampling (the real models: x8) keeps the tiny UNet's latents small at the minimum 64x64 processing size
+TINY_SVD_VAE = {
+    "block_out_channels": [32, 32, 64],
+    "in_channels": 3,
+    "out_channels": 3,
+    "down_block_types": ["DownEncoderBlock2D"] * 3,
+    "latent_channels": 4,
+    "layers_per_block": 1,
+}
 TINY_PMAP_VAE_CONFIG = {
     "in_channels": 4,
     "latent_channels": 4,
-    "enc_down_block_types": ["DownEncoderBlock2D", "DownEncoderBlock2D"],
-    "enc_block_out_channels": [32, 64],
+    "enc_down_block_types": ["DownEncoderBlock2D"] * 3,
+    "enc_block_out_channels": [32, 32, 64],
     "enc_layers_per_block": 1,
-    "dec_block_out_channels": [64, 64],
+    "dec_block_out_channels": [64, 64, 64],
     "dec_layers_per_block": 1,
     "out_channels": [1, 1, 1],
     "mid_block_add_attention": True,
@@ -86,7 +95,7 @@ def write_tiny_components(root: str | Path, seed: int = 0, variants: tuple[str, 
             in_ch = {"determ": 8, "diff": 12}[variant]
             unet = UNetSpatioTemporalConditionModelVid2vid(**tiny_unet_config(in_ch, TINY_CLIP_CONFIG["projection_dim"]))
             unet.save_pretrained(model_dir / f"unet_{variant}")
-        AutoencoderKLTemporalDecoder(**TINY_SVD_VAE_CONFIG).save_pretrained(svd_dir / "vae")
+        AutoencoderKLTemporalDecoder(**TINY_SVD_VAE).save_pretrained(svd_dir / "vae")
         ClipFrameEncoder.tiny().save_pretrained(svd_dir)
         EulerDiscreteScheduler(**SVD_XT_SCHEDULER_CONFIG).save_pretrained(svd_dir / "scheduler")
         (svd_dir / "model_index.json").write_text(json.dumps(MODEL_INDEX, indent=2))

@@ -32,7 +32,7 @@ class PoseConfig:
     """Optimisation settings (angles in radians, translations in units of the median depth)."""
 
     solver: str = "lm"  # "lm" (Levenberg-Marquardt) or "adam" (Adam, then L-BFGS)
-    loss: str = "huber"  # "huber", "cauchy" or "l2"
+    loss: str = "cauchy"  # "cauchy" (redescending: shrugs off unmasked movers), "huber" or "l2"
     delta: float = 1.0  # robust-loss scale (pixels)
     depth_weight: float = 0.1  # weight of the relative-depth residual (in focal-length pixels)
     init: str = "procrustes"  # "procrustes" (chained consecutive-frame fits) or "identity"

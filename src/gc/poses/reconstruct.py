@@ -19,7 +19,7 @@ from .observations import build_observations
 from .optimize import PoseConfig, PoseResult, optimize_poses
 from .tracks import LKConfig, Tracks, make_windows, mask_tracks, track_lk
 
-__all__ = ["ReconstructConfig", "CameraEstimate", "estimate_cameras", "resolve_intrinsics"]
+__all__ = ["ReconstructConfig", "CameraEstimate", "avoid_mask", "estimate_cameras", "resolve_intrinsics"]
 
 log = logging.getLogger(__name__)
 
@@ -61,8 +61,19 @@ def resolve_intrinsics(point_map: np.ndarray, mask: np.ndarray, K: np.ndarray | 
             raise ValueError("--intrinsics given: no intrinsics in the prediction file and none passed with --K")
         return np.broadcast_to(np.asarray(K, np.float64).reshape(-1, 4), (T, 4)).copy(), "given"
     shared = mode in ("auto", "shared")
-    Kt = estimate_intrinsics(torch.from_numpy(point_map), torch.from_numpy(mask), shared=shared, square=square)
+    Kt = estimate_intrinsics(torch.as_tensor(np.array(point_map)), torch.as_tensor(np.array(mask)), shared=shared, square=square)
     return Kt.numpy(), "shared fit" if shared else "per-frame fit"
+
+
+def avoid_mask(depth: np.ndarray, dynamic: np.ndarray | None, edge_threshold: float, win_size: int) -> np.ndarray | None:
+    """Where LK tracks may not live ``[T, H, W]``: dynamic pixels and half an LK window around depth jumps
+    above ``edge_threshold`` (a window straddling an occlusion edge mixes two motions). None = nowhere."""
+    avoid = dynamic
+    if edge_threshold > 0:
+        grow = max(2, win_size // 2)
+        edges = np.stack([depth_edges(d, edge_threshold, dilate=grow) for d in depth])
+        avoid = edges if avoid is None else avoid | edges
+    return avoid
 
 
 def _dilate(masks: np.ndarray, px: int) -> np.ndarray:
@@ -105,11 +116,7 @@ def estimate_cameras(
     dyn = None if dynamic is None else _dilate(dynamic, cfg.dynamic_dilate)
     hidden = 0
     if tracks is None:
-        avoid = dyn
-        if cfg.seed_edge_threshold > 0:
-            grow = max(2, cfg.tracker.win_size // 2)  # no LK window may straddle a depth jump
-            edges = np.stack([depth_edges(d, cfg.seed_edge_threshold, dilate=grow) for d in depth])
-            avoid = edges if avoid is None else avoid | edges
+        avoid = avoid_mask(depth, dyn, cfg.seed_edge_threshold, cfg.tracker.win_size)
         tracks = track_lk(frames, windows, dynamic=avoid, valid=mask, cfg=cfg.tracker, progress=progress)
         source = "lk"
     else:
@@ -120,7 +127,7 @@ def estimate_cameras(
         if hidden:
             log.info("dynamic masks hid %d track observations", hidden)
     obs = build_observations(
-        tracks, windows, torch.from_numpy(depth.astype(np.float64)), torch.from_numpy(mask),
+        tracks, windows, torch.tensor(depth, dtype=torch.float64), torch.tensor(mask),
         edge_threshold=cfg.edge_threshold, max_tracks_per_window=cfg.max_tracks_per_window,
     )
     result = optimize_poses(obs, torch.from_numpy(Kt), cfg.pose, progress=progress)

@@ -14,7 +14,10 @@ import numpy as np
 
 from .tracks import Tracks
 
-__all__ = ["SyntheticClip", "TRAJECTORIES", "look_at", "make_trajectory", "render_clip", "gt_tracks", "perturb_point_map"]
+__all__ = [
+    "SyntheticClip", "TRAJECTORIES", "look_at", "make_trajectory", "render_clip", "surface_points", "project_points",
+    "gt_tracks", "tracks_from_geometry", "perturb_point_map",
+]
 
 ROOM_MIN = np.array([-3.0, -2.0, -3.0])
 ROOM_MAX = np.array([3.0, 1.5, 5.0])
@@ -234,6 +237,39 @@ def _project(X: np.ndarray, c2w: np.ndarray, K: np.ndarray) -> tuple[np.ndarray,
     return np.stack([K[0] * Xc[:, 0] / zs + K[2], K[1] * Xc[:, 1] / zs + K[3]], -1), z
 
 
+def _blank(p: np.ndarray, **kw) -> np.ndarray:
+    return np.zeros(p.shape)  # geometry-only casts need no texture
+
+
+def surface_points(clip: SyntheticClip, frame: int, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Exact surface hit of pixels ``uv [n, 2]`` in ``frame``: world points ``[n, 3]``, planar depth ``[n]``
+    and ``on_object [n]`` (the point belongs to the moving ball)."""
+    K = clip.K
+    ctr = None if clip.object_centers is None else clip.object_centers[frame]
+    _, z, hit = _cast(clip.c2w[frame], K, uv[:, 0], uv[:, 1], ctr, clip.object_radius, _blank, _blank)
+    ray = np.stack([(uv[:, 0] - K[2]) / K[0], (uv[:, 1] - K[3]) / K[1], np.ones(len(uv))], -1)
+    Xw = (ray * z[:, None]) @ clip.c2w[frame][:3, :3].T + clip.c2w[frame][:3, 3]
+    return Xw, z, hit
+
+
+def project_points(
+    clip: SyntheticClip, Xw: np.ndarray, on_object: np.ndarray, seed_frame: int, frame: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Pixels ``[n, 2]`` and visibility ``[n]`` in ``frame`` of points ``Xw`` (world, at ``seed_frame``).
+
+    Ball points move with the ball. Visible = in front, inside the image, and the rendered surface there is
+    the same point (depth within 1 %, same object).
+    """
+    T, H, W = clip.depth.shape
+    X = np.array(Xw, dtype=np.float64)
+    if clip.object_centers is not None:
+        X[on_object] += clip.object_centers[frame] - clip.object_centers[seed_frame]
+    p, z = _project(X, clip.c2w[frame], clip.K)
+    inside = (z > 1e-6) & (p[:, 0] >= 0) & (p[:, 0] <= W - 1) & (p[:, 1] >= 0) & (p[:, 1] <= H - 1)
+    _, zr, hit = surface_points(clip, frame, p)
+    return p, inside & (np.abs(zr - z) < 0.01 * z) & (hit == on_object)
+
+
 def gt_tracks(
     clip: SyntheticClip,
     windows: list[tuple[int, int]],
@@ -243,43 +279,67 @@ def gt_tracks(
 ) -> Tracks:
     """Exact tracks of surface points seeded at each window's first frame (random valid pixels).
 
-    Static points are fixed in the world; points seeded on the ball move with it. A point is visible
-    where it projects inside the image and the rendered depth there agrees within 1 %. With
-    ``include_dynamic`` the seeds are uniform over the image, so the ball gets its share of tracks.
+    Static points are fixed in the world; points seeded on the ball move with it. With ``include_dynamic``
+    the seeds are uniform over the image, so the ball gets its share of tracks.
     """
     rng = np.random.default_rng(seed)
-    T, H, W = clip.depth.shape
-    K = clip.K
-    blank = lambda p, **kw: np.zeros(p.shape)  # noqa: E731  (geometry only, no texture)
-
-    def cast(k: int, uv: np.ndarray):
-        ctr = None if clip.object_centers is None else clip.object_centers[k]
-        _, t, hit = _cast(clip.c2w[k], K, uv[:, 0], uv[:, 1], ctr, clip.object_radius, blank, blank)
-        return t, hit
-
+    T = clip.depth.shape[0]
     parts = []
     for wi, (s, e) in enumerate(windows):
         ok = clip.mask[s] & (include_dynamic | ~clip.dynamic[s])
         ys, xs = np.nonzero(ok)
         pick = rng.choice(len(ys), size=min(per_window, len(ys)), replace=False)
         uv0 = np.stack([xs[pick], ys[pick]], -1).astype(np.float64) + rng.uniform(-0.45, 0.45, (len(pick), 2))
-        z0, on_obj = cast(s, uv0)  # exact depth at the jittered positions
+        Xw, z0, on_obj = surface_points(clip, s, uv0)
         keep = np.isfinite(z0) & (include_dynamic | ~on_obj)
-        uv0, z0, on_obj = uv0[keep], z0[keep], on_obj[keep]
-        ray = np.stack([(uv0[:, 0] - K[2]) / K[0], (uv0[:, 1] - K[3]) / K[1], np.ones(len(uv0))], -1)
-        Xw = (ray * z0[:, None]) @ clip.c2w[s][:3, :3].T + clip.c2w[s][:3, 3]  # [n, 3]
-        xy = np.full((len(uv0), T, 2), np.nan, np.float32)
-        vis = np.zeros((len(uv0), T), bool)
+        Xw, on_obj = Xw[keep], on_obj[keep]
+        xy = np.full((len(Xw), T, 2), np.nan, np.float32)
+        vis = np.zeros((len(Xw), T), bool)
         for k in range(s, e):
-            X = Xw.copy()
-            if clip.object_centers is not None:
-                X[on_obj] += clip.object_centers[k] - clip.object_centers[s]
-            p, z = _project(X, clip.c2w[k], K)
-            inside = (z > 1e-6) & (p[:, 0] >= 0) & (p[:, 0] <= W - 1) & (p[:, 1] >= 0) & (p[:, 1] <= H - 1)
-            zr, hk = cast(k, p)
+            xy[:, k], vis[:, k] = project_points(clip, Xw, on_obj, s, k)
+        parts.append(Tracks(xy, vis, np.full(len(Xw), wi)))
+    return Tracks.concat(parts, T)
+
+
+def tracks_from_geometry(
+    depth: np.ndarray,
+    mask: np.ndarray,
+    K: np.ndarray,
+    c2w: np.ndarray,
+    windows: list[tuple[int, int]],
+    per_window: int = 200,
+    tolerance: float = 0.02,
+    seed: int = 0,
+) -> Tracks:
+    """Tracks of a static scene from its depth maps and cameras (any renderer or dataset).
+
+    ``depth [T, H, W]`` (valid where ``mask``), ``K [T, 4]`` or ``[4]``, ``c2w [T, 4, 4]``. Points are
+    seeded at random valid pixel centres of each window's first frame and projected into its frames; a
+    projection is visible when the depth there (nearest pixel) agrees within ``tolerance`` (relative).
+    """
+    rng = np.random.default_rng(seed)
+    T, H, W = depth.shape
+    K = np.broadcast_to(np.asarray(K, np.float64).reshape(-1, 4), (T, 4))
+    parts = []
+    for wi, (s, e) in enumerate(windows):
+        ys, xs = np.nonzero(mask[s])
+        pick = rng.choice(len(ys), size=min(per_window, len(ys)), replace=False)
+        y, x = ys[pick], xs[pick]
+        z = depth[s][y, x].astype(np.float64)
+        fx, fy, cx, cy = K[s]
+        Xc = np.stack([(x - cx) / fx * z, (y - cy) / fy * z, z], -1)
+        Xw = Xc @ c2w[s][:3, :3].T + c2w[s][:3, 3]
+        xy = np.full((len(pick), T, 2), np.nan, np.float32)
+        vis = np.zeros((len(pick), T), bool)
+        for k in range(s, e):
+            p, zk = _project(Xw, c2w[k], K[k])
+            inside = (zk > 1e-6) & (p[:, 0] >= 0) & (p[:, 0] <= W - 1) & (p[:, 1] >= 0) & (p[:, 1] <= H - 1)
+            xi = np.clip(np.rint(p[:, 0]).astype(int), 0, W - 1)
+            yi = np.clip(np.rint(p[:, 1]).astype(int), 0, H - 1)
+            zr = depth[k][yi, xi]
             xy[:, k] = p
-            vis[:, k] = inside & (np.abs(zr - z) < 0.01 * z) & (hk == on_obj)
-        parts.append(Tracks(xy, vis, np.full(len(uv0), wi)))
+            vis[:, k] = inside & mask[k][yi, xi] & (np.abs(zr - zk) < tolerance * zk)
+        parts.append(Tracks(xy, vis, np.full(len(pick), wi)))
     return Tracks.concat(parts, T)
 
 

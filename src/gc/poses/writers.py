@@ -76,7 +76,7 @@ def write_colmap(
     ]
     for i in range(T):
         cam = 1 if shared_camera else i + 1
-        vals = " ".join(f"{v:.12g}" for v in (*q[i], *tr[i]))
+        vals = " ".join(f"{v + 0.0:.12g}" for v in (*q[i], *tr[i]))  # + 0.0: no "-0"
         lines.append(f"{i + 1} {vals} {cam} {names[i]}")
         lines.append("")  # no 2D points
     _atomic_write_text(folder / "images.txt", "\n".join(lines) + "\n")

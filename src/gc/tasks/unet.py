@@ -230,6 +230,26 @@ class UNetTask(TrainTask):
         self.log_dict({f"val/{k}": v.float() for k, v in results.items() if k in PointMapMetrics.keys})
         self.val_metrics.reset()
 
+    # -- checkpoints ------------------------------------------------------------------------------------
+
+    FROZEN_PREFIXES = ("svd_vae.", "clip.", "pmap_vae.")
+    strict_loading = False  # checkpoints leave out the frozen networks (rebuilt from their sources on resume)
+
+    def on_save_checkpoint(self, checkpoint: dict) -> None:
+        """Drop the frozen SVD VAE, CLIP encoder and point-map VAE (several GB at full size) from checkpoints."""
+        super().on_save_checkpoint(checkpoint)
+        state = checkpoint.get("state_dict", {})
+        for key in [k for k in state if k.startswith(self.FROZEN_PREFIXES)]:
+            del state[key]
+
+    def on_load_checkpoint(self, checkpoint: dict) -> None:
+        super().on_load_checkpoint(checkpoint)
+        missing = [k for k in self.state_dict() if k not in checkpoint.get("state_dict", {})
+                   and not k.startswith(self.FROZEN_PREFIXES)]
+        if missing:
+            raise KeyError(f"checkpoint lacks {len(missing)} UNet tensors (e.g. {missing[0]}): not a checkpoint of "
+                           "this UNet stage")
+
     # -- export -----------------------------------------------------------------------------------------
 
     def export(self, out_dir: str | Path) -> Path:

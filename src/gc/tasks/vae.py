@@ -112,6 +112,7 @@ class PointMapVAETask(TrainTask):
         self.freeze_for_stage()
         self.val_metrics = PointMapMetrics()
         self.latest_visuals: dict[str, torch.Tensor] = {}
+        self.first_val_rel_p: tuple[int, float] | None = None  # (step, val/rel_p) of the first validation
 
     # -- networks ---------------------------------------------------------------------------------------
 
@@ -133,6 +134,7 @@ class PointMapVAETask(TrainTask):
         else:
             self.check_representation(config, "pmap_vae")
             vae = PointMapVAE(**config)
+            vae.zero_temporal_side_taps()  # untrainable on single frames; stage 2 starts near the per-frame decoder
         if not self.temporal:
             vae.disable_temporal_layers()
         return vae
@@ -141,7 +143,7 @@ class PointMapVAETask(TrainTask):
         path = Path(init_from) / PMAP_VAE_DIR
         if not (path / "config.json").is_file():
             raise FileNotFoundError(f"init_from={init_from}: expected {path}/config.json (an export dir of a VAE run)")
-        vae = PointMapVAE.from_pretrained(path)
+        vae = PointMapVAE.from_pretrained(path).train()  # from_pretrained returns eval mode
         self.check_representation(vae.config, str(path / "config.json"))
         log.info("Loaded point-map VAE from %s", path)
         return vae
@@ -223,8 +225,36 @@ class PointMapVAETask(TrainTask):
 
     def on_validation_epoch_end(self) -> None:
         results = self.val_metrics.compute()
-        self.log_dict({f"val/{k}": v.float() for k, v in results.items() if k in PointMapMetrics.keys})
         self.val_metrics.reset()
+        self.log_dict({f"val/{k}": v.float() for k, v in results.items() if k in PointMapMetrics.keys})
+        if self.trainer.sanity_checking:
+            return
+        rel_p = float(results["rel_p"])
+        if self.first_val_rel_p is None:
+            self.first_val_rel_p = (int(self.global_step), rel_p)
+        self.log("val/rel_p_first", self.first_val_rel_p[1])  # to compare with the last val/rel_p (run.json)
+
+    def on_train_end(self) -> None:
+        if self.first_val_rel_p is not None:
+            last = self.trainer.callback_metrics.get("val/rel_p")
+            log.info("val/rel_p: %.4f at step %d (first validation) -> %s at step %d (last)", self.first_val_rel_p[1],
+                     self.first_val_rel_p[0], f"{float(last):.4f}" if last is not None else "n/a", self.global_step)
+
+    def on_save_checkpoint(self, checkpoint: dict) -> None:
+        """Checkpoints leave out the frozen SVD VAE (rebuilt from ``svd`` config on load)."""
+        super().on_save_checkpoint(checkpoint)
+        checkpoint["first_val_rel_p"] = self.first_val_rel_p
+        state = checkpoint.get("state_dict", {})
+        for key in [k for k in state if k.startswith("svd_vae.")]:
+            del state[key]
+
+    def on_load_checkpoint(self, checkpoint: dict) -> None:
+        super().on_load_checkpoint(checkpoint)
+        state = checkpoint.setdefault("state_dict", {})
+        for key, value in self.svd_vae.state_dict(prefix="svd_vae.").items():
+            state.setdefault(key, value)  # strict loading stays on for everything that is trained
+        first = checkpoint.get("first_val_rel_p")
+        self.first_val_rel_p = tuple(first) if first is not None else None
 
     # -- export -----------------------------------------------------------------------------------------
 

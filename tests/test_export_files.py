@@ -1,0 +1,114 @@
+"""Exports: streamed npz (np.load alone), binary PLY (header parse), disparity video."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from gcrafter.export import (
+    StreamingNpzWriter,
+    colorize_disparity,
+    disparity_range,
+    npz_is_complete,
+    read_npz_header,
+    read_ply,
+    read_ply_header,
+    write_disparity_video,
+    write_ply,
+)
+from tests.released_reference import robust_min_max
+
+
+def _points(T=4, H=6, W=8, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    pts = torch.rand(T, H, W, 3, generator=g) + 0.5
+    mask = torch.rand(T, H, W, generator=g) > 0.2
+    return pts, mask
+
+
+def test_streaming_npz_equals_savez(tmp_path):
+    pts, mask = _points()
+    path = tmp_path / "out" / "clip.npz"
+    with StreamingNpzWriter(path, 4, 6, 8) as w:
+        w.write(2, pts[2:], mask[2:])  # any order
+        w.write(0, pts[:2], mask[:2])
+        w.add_array("intrinsics", np.ones((4, 4), np.float32))
+    data = np.load(path)
+    assert set(data.files) == {"point_map", "mask", "intrinsics"}
+    assert data["point_map"].dtype == np.float16 and data["mask"].dtype == np.bool_
+    np.testing.assert_array_equal(data["point_map"], pts.numpy().astype(np.float16))
+    np.testing.assert_array_equal(data["mask"], mask.numpy())
+    ref = tmp_path / "ref.npz"
+    np.savez(ref, point_map=pts.numpy().astype(np.float16), mask=mask.numpy())
+    for key in ("point_map", "mask"):
+        np.testing.assert_array_equal(np.load(ref)[key], data[key])
+    assert npz_is_complete(path, 4) and not npz_is_complete(path, 5)
+    assert read_npz_header(path)["point_map"] == ((4, 6, 8, 3), np.dtype(np.float16))
+    assert [p.name for p in path.parent.iterdir()] == ["clip.npz"]  # no temporary files left
+
+
+def test_npz_writer_never_leaves_a_partial_file(tmp_path):
+    pts, mask = _points()
+    path = tmp_path / "clip.npz"
+    with pytest.raises(RuntimeError, match="never written"):
+        with StreamingNpzWriter(path, 4, 6, 8) as w:
+            w.write(0, pts[:3], mask[:3])
+    assert list(tmp_path.iterdir()) == []
+    with pytest.raises(ValueError, match="boom"):
+        with StreamingNpzWriter(path, 4, 6, 8) as w:
+            w.write(0, pts[:1], mask[:1])
+            raise ValueError("boom")
+    assert list(tmp_path.iterdir()) == []
+    with pytest.raises(ValueError, match="outside"):
+        StreamingNpzWriter(path, 4, 6, 8).write(3, pts[:2], mask[:2])
+    (tmp_path / "junk.npz").write_bytes(b"PK\x03\x04 truncated")
+    assert not npz_is_complete(tmp_path / "junk.npz")
+
+
+def test_compressed_npz(tmp_path):
+    pts, mask = _points()
+    with StreamingNpzWriter(tmp_path / "c.npz", 4, 6, 8, compress=True) as w:
+        w.write(0, pts, mask)
+    np.testing.assert_array_equal(np.load(tmp_path / "c.npz")["mask"], mask.numpy())
+
+
+def test_ply_binary_little_endian(tmp_path):
+    pts, mask = _points(T=1)
+    colors = torch.rand(6, 8, 3).numpy()
+    pts = pts[0].numpy()
+    pts[0, 0] = np.nan  # dropped
+    n = write_ply(tmp_path / "f.ply", pts, colors, mask[0].numpy())
+    keep = mask[0].numpy().copy()
+    keep[0, 0] = False
+    assert n == keep.sum()
+    header, offset = read_ply_header(tmp_path / "f.ply")
+    assert header["format"] == "binary_little_endian" and header["vertex"] == n
+    assert header["properties"] == [("float", "x"), ("float", "y"), ("float", "z"), ("uchar", "red"),
+                                    ("uchar", "green"), ("uchar", "blue")]
+    assert (tmp_path / "f.ply").stat().st_size == offset + n * 15
+    v = read_ply(tmp_path / "f.ply")
+    np.testing.assert_array_equal(np.stack([v["x"], v["y"], v["z"]], -1), pts[keep])
+    np.testing.assert_array_equal(v["red"], (colors[keep][:, 0] * 255 + 0.5).astype(np.uint8))
+
+
+def test_disparity_video(tmp_path):
+    pts, mask = _points(T=5, H=16, W=24)
+    z = pts[..., 2]
+    lo, hi = disparity_range(iter([z[:2], z[2:]]))
+    assert (lo, hi) == robust_min_max(1.0 / (z + 1e-4))  # the released pmap_to_disp range
+    rgb = colorize_disparity(z, mask, lo, hi)
+    assert rgb.shape == (5, 16, 24, 3) and rgb.dtype == np.uint8
+    assert (rgb[~mask.numpy()] == 0).all()
+    # nearer (larger disparity) is brighter in inferno
+    near, far = z.argmin(), z.argmax()
+    flat_rgb, flat_mask = rgb.reshape(-1, 3), mask.reshape(-1)
+    if flat_mask[near] and flat_mask[far]:
+        assert flat_rgb[near].astype(int).sum() > flat_rgb[far].astype(int).sum()
+    path = write_disparity_video(tmp_path / "d.mp4", lambda: iter([(z[:3], mask[:3]), (z[3:], mask[3:])]), fps=10)
+    cap = cv2.VideoCapture(str(path))
+    frames = 0
+    while cap.read()[0]:
+        frames += 1
+    assert frames == 5

@@ -1,0 +1,40 @@
+"""End to end through train.py: UNet stage 1 then stage 2 (init_from=auto), quickstart preset, short runs."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from gcrafter.models.unet import UNetSpatioTemporalConditionModelVid2vid
+from tests.unet_fixtures import write_vae_export
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _train(tmp_path: Path, *overrides: str) -> None:
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    cmd = [sys.executable, str(ROOT / "train.py"), "preset=quickstart", f"paths.root_dir={tmp_path}", *overrides]
+    proc = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=3000)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+
+
+@pytest.mark.slow
+def test_unet_stages_through_train_py(tmp_path):
+    vae = write_vae_export(tmp_path / "vae_export")
+    short = ["stage.quickstart.max_steps=2", "stage.quickstart.val_every=2"]
+    _train(tmp_path, "+experiment=unet_stage1", f"init_from={vae}", *short)
+    _train(tmp_path, "+experiment=unet_stage2", *short)  # init_from=auto: the stage-1 run above
+    runs = sorted((tmp_path / "outputs" / "unet_stage2").iterdir())
+    info = json.loads((runs[-1] / "run.json").read_text())
+    assert info["status"] == "finished" and "unet_stage1" in info["init_from"]
+    export = runs[-1] / "export"
+    assert (export / "point_map_vae" / "config.json").is_file() and (export / "svd" / "vae").is_dir()
+    unet = UNetSpatioTemporalConditionModelVid2vid.from_pretrained(export / "unet_diff")
+    assert unet.config.in_channels == 12
+    for key in ("val/rel_p", "val/delta_p", "val/rel_d", "val/delta_d"):
+        assert key in info["metrics"], key
