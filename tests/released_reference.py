@@ -198,8 +198,8 @@ class ReleasedPipeline:
 
     @torch.no_grad()
     def __call__(self, video, point_map_vae, prior_model, height=576, width=1024, num_inference_steps=5,
-                 window_size=14, noise_aug_strength=0.02, decode_chunk_size=None, generator=None, overlap=4,
-                 force_projection=True, force_fixed_focal=True, use_extract_interp=False):
+                 guidance_scale=1.0, window_size=14, noise_aug_strength=0.02, decode_chunk_size=None, generator=None,
+                 overlap=4, force_projection=True, force_fixed_focal=True, use_extract_interp=False):
         height = height or video.shape[-2]
         width = width or video.shape[-1]
         original_height, original_width = video.shape[-2], video.shape[-1]
@@ -276,6 +276,14 @@ class ReleasedPipeline:
                                                    dim=2)
                     noise_pred = self.unet(latent_model_input, t, encoder_hidden_states=video_embeddings_current,
                                            added_time_ids=added_time_ids, return_dict=False)[0]
+                    if guidance_scale > 1.0:  # do_classifier_free_guidance
+                        latent_model_input = self.scheduler.scale_model_input(latents, t)
+                        latent_model_input = torch.cat([latent_model_input, torch.zeros_like(latent_model_input),
+                                                        torch.zeros_like(latent_model_input)], dim=2)
+                        noise_pred_uncond = self.unet(latent_model_input, t,
+                                                      encoder_hidden_states=torch.zeros_like(video_embeddings_current),
+                                                      added_time_ids=added_time_ids, return_dict=False)[0]
+                        noise_pred = noise_pred_uncond + guidance_scale * (noise_pred - noise_pred_uncond)
                     latents = self.scheduler.step(noise_pred, t, latents).prev_sample
             if latents_all is None:
                 latents_all = latents.clone()

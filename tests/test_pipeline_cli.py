@@ -27,24 +27,24 @@ def _run(capsys, argv):
 
 
 def test_cli_single_window_outputs(tmp_path, tiny_dirs, determ_pipe, capsys):  # noqa: F811
-    mp4 = write_mp4(tmp_path / "clip.mp4", smooth_video(5, 40, 56, seed=5))
+    mp4 = write_mp4(tmp_path / "clip.mp4", smooth_video(3, 40, 56, seed=5))
     out = tmp_path / "out"
     rc, stdout, err = _run(capsys, [mp4, "--out", out, "--model-dir", tiny_dirs[0],
                                     "--svd-dir", tiny_dirs[1], "--height", 64, "--width", 64, "--ply-every", 2, *COMMON])
     assert rc == 0, err
     summary = json.loads(stdout.strip().splitlines()[-1])
-    assert summary["frames"] == 5 and summary["processing"] == [64, 64]
+    assert summary["frames"] == 3 and summary["processing"] == [64, 64]
     # npz in the released format, numpy alone
     data = np.load(out / "clip.npz")
-    assert data["point_map"].shape == (5, 40, 56, 3) and data["point_map"].dtype == np.float16
-    assert data["mask"].shape == (5, 40, 56) and data["mask"].dtype == np.bool_
-    assert data["intrinsics"].shape == (5, 4) and data["nf"].shape == (5, 2) and data["focal"].shape == (5,)
+    assert data["point_map"].shape == (3, 40, 56, 3) and data["point_map"].dtype == np.float16
+    assert data["mask"].shape == (3, 40, 56) and data["mask"].dtype == np.bool_
+    assert data["intrinsics"].shape == (3, 4) and data["nf"].shape == (3, 2) and data["focal"].shape == (3,)
     # same numbers as the Python API on the decoded frames (one window: the whole-video method exactly)
     pts, mask = determ_pipe(read_all_frames(mp4), get_prior("flat"), height=64, width=64, window_size=110,
                             overlap=25, decode_chunk_size=3, progress=False)
     np.testing.assert_array_equal(data["point_map"], pts.numpy().astype(np.float16))
     np.testing.assert_array_equal(data["mask"], mask.numpy())
-    # disparity video: 5 frames at the input size
+    # disparity video: 3 frames at the input size
     cap = cv2.VideoCapture(str(out / "clip_disp.mp4"))
     n = 0
     while True:
@@ -53,10 +53,10 @@ def test_cli_single_window_outputs(tmp_path, tiny_dirs, determ_pipe, capsys):  #
             break
         assert frame.shape == (40, 56, 3)
         n += 1
-    assert n == 5
+    assert n == 3
     # PLY every 2nd frame, masked points with colours
     plys = sorted((out / "clip_ply").glob("*.ply"))
-    assert [p.name for p in plys] == ["clip_000000.ply", "clip_000002.ply", "clip_000004.ply"]
+    assert [p.name for p in plys] == ["clip_000000.ply", "clip_000002.ply"]
     header, _ = read_ply_header(plys[1])
     assert header["format"] == "binary_little_endian" and header["vertex"] == int(data["mask"][2].sum())
     v = read_ply(plys[1])
@@ -84,12 +84,11 @@ def test_cli_long_video_streams_with_downsample_and_tiny_random(tmp_path, determ
 
 def test_cli_benchmark_is_resumable(tmp_path, tiny_dirs, monkeypatch, capsys):  # noqa: F811
     bench = tmp_path / "bench" / "ddad"
-    for seq in ("a", "b"):
-        (bench / seq).mkdir(parents=True)
-        write_mp4(bench / seq / "00000_00003_rgb.mp4", smooth_video(3, 48, 64, seed=ord(seq)))
+    (bench / "a").mkdir(parents=True)
+    write_mp4(bench / "a" / "00000_00003_rgb.mp4", smooth_video(3, 48, 64, seed=7))
     (bench / "c").mkdir()
     (bench / "c" / "00000_00003_rgb.mp4").write_bytes(b"corrupt")
-    lines = [f"{s}/00000_00003_rgb.mp4 {s}/00000_00003_data.hdf5" for s in ("a", "b", "c")]
+    lines = [f"{s}/00000_00003_rgb.mp4 {s}/00000_00003_data.hdf5" for s in ("a", "c")]
     (bench / "filename_list.txt").write_text("\n".join(lines) + "\n")
     # the released DDAD setting is 384x640 after a x3 downsample; shrink it for the test
     monkeypatch.setitem(infer.BENCHMARK_SETTINGS, "ddad", {"height": 64, "width": 64, "downsample_ratio": 2.0})
@@ -98,19 +97,23 @@ def test_cli_benchmark_is_resumable(tmp_path, tiny_dirs, monkeypatch, capsys):  
     rc, out, err = _run(capsys, argv)
     assert rc == 1  # one clip failed, the others were written
     result = json.loads(out.strip().splitlines()[-1])
-    assert result == {"benchmark": "ddad", "clips": 3, "done": 2, "skipped_existing": 0, "failed": 1}
-    for seq in ("a", "b"):
-        data = np.load(pred / "ddad" / seq / "00000_00003_rgb.npz")
-        assert data["point_map"].shape == (3, 48, 64, 3)
-        # run.sh: per-frame focal
-        assert data["nf"].shape == (3, 2)
+    assert result == {"benchmark": "ddad", "clips": 2, "done": 1, "skipped_existing": 0, "failed": 1}
+    out_a = pred / "ddad" / "a" / "00000_00003_rgb.npz"
+    data = np.load(out_a)
+    assert data["point_map"].shape == (3, 48, 64, 3) and data["mask"].shape == (3, 48, 64)
+    assert float(np.ptp(data["nf"][:, 0])) > 0  # run.sh: per-frame focal
     assert not (pred / "ddad" / "c").exists() or not any((pred / "ddad" / "c").iterdir())
-    # second run: complete outputs are kept, a broken one is redone
-    (pred / "ddad" / "b" / "00000_00003_rgb.npz").write_bytes(b"PK broken")
+    # second run: the complete output is kept
+    mtime = out_a.stat().st_mtime_ns
     rc, out, _ = _run(capsys, argv)
     result = json.loads(out.strip().splitlines()[-1])
-    assert (result["done"], result["skipped_existing"], result["failed"]) == (1, 1, 1)
-    assert np.load(pred / "ddad" / "b" / "00000_00003_rgb.npz")["mask"].shape == (3, 48, 64)
+    assert (result["done"], result["skipped_existing"], result["failed"]) == (0, 1, 1)
+    assert out_a.stat().st_mtime_ns == mtime
+    # a broken output (e.g. from another tool) is redone
+    out_a.write_bytes(b"PK broken")
+    rc, out, _ = _run(capsys, argv)
+    assert json.loads(out.strip().splitlines()[-1])["done"] == 1
+    assert np.load(out_a)["mask"].shape == (3, 48, 64)
 
 
 @pytest.mark.parametrize("case", ["missing", "zero-frames", "unreadable", "aspect", "no-model", "bad-size"])

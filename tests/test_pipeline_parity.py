@@ -21,14 +21,16 @@ def _reference(pipe, svd_dir) -> ReleasedPipeline:
     return ReleasedPipeline(pipe.vae, pipe.clip.image_encoder, fe, pipe.unet, pipe.scheduler, pipe.variant)
 
 
-def _compare(pipe, svd_dir, in_hw, fixed, seed=0):
-    video = smooth_video(T, *in_hw, seed=seed)
+def _compare(pipe, svd_dir, in_hw, fixed, seed=0, steps=5, low_memory=False, guidance=1.0, frames=T, chunk=CHUNK):
+    video = smooth_video(frames, *in_hw, seed=seed)
     prior = ContentPrior()
-    kw = dict(height=64, width=64, window_size=WINDOW, overlap=OVERLAP, decode_chunk_size=CHUNK, force_fixed_focal=fixed)
-    pts, mask = pipe(video, prior, generator=torch.Generator().manual_seed(seed), progress=False, **kw)
+    kw = dict(height=64, width=64, window_size=WINDOW, overlap=OVERLAP, decode_chunk_size=chunk, force_fixed_focal=fixed,
+              num_inference_steps=steps, guidance_scale=guidance)
+    pts, mask = pipe(video, prior, generator=torch.Generator().manual_seed(seed), progress=False,
+                     low_memory=low_memory, **kw)
     ref_pts, ref_mask = _reference(pipe, svd_dir)(video, pipe.point_map_vae, prior,
                                                    generator=torch.Generator().manual_seed(seed), **kw)
-    assert pts.shape == (T, *in_hw, 3) and mask.shape == (T, *in_hw)
+    assert pts.shape == (frames, *in_hw, 3) and mask.shape == (frames, *in_hw)
     assert mask.dtype == torch.bool
     assert 0.05 < mask.float().mean() < 1.0 or bool(mask.all())
     torch.testing.assert_close(pts, ref_pts, rtol=1e-6, atol=1e-6)
@@ -38,7 +40,7 @@ def _compare(pipe, svd_dir, in_hw, fixed, seed=0):
 
 @pytest.mark.parametrize("in_hw,fixed", [((40, 56), True), ((64, 64), False)], ids=["resize-fixed", "native-per-frame"])
 def test_determ_matches_released(determ_pipe, tiny_dirs, in_hw, fixed):  # noqa: F811
-    pts, _ = _compare(determ_pipe, tiny_dirs[1], in_hw, fixed)
+    pts, _ = _compare(determ_pipe, tiny_dirs[1], in_hw, fixed, low_memory=not fixed)
     # focal modes: one (nfx, nfy) for the video, or a different one per frame
     H, W = in_hw
     nfx = pts[..., 0] / pts[..., 2] / torch.linspace(-1, 1, W)  # [T, H, W], constant per frame
@@ -50,7 +52,8 @@ def test_determ_matches_released(determ_pipe, tiny_dirs, in_hw, fixed):  # noqa:
 
 
 def test_diff_matches_released(diff_pipe, tiny_dirs):  # noqa: F811
-    _compare(diff_pipe, tiny_dirs[1], (40, 56), False)
+    # windows [0,4) [2,6), decode chunks [0,4) [4,6); 5 steps in the slow grid
+    _compare(diff_pipe, tiny_dirs[1], (40, 56), False, steps=2, frames=6, chunk=4)
 
 
 @pytest.mark.slow
@@ -60,3 +63,8 @@ def test_diff_matches_released(diff_pipe, tiny_dirs):  # noqa: F811
 def test_released_parity_grid(determ_pipe, diff_pipe, tiny_dirs, variant, in_hw, fixed):  # noqa: F811
     pipe = determ_pipe if variant == "determ" else diff_pipe
     _compare(pipe, tiny_dirs[1], in_hw, fixed, seed=1)
+
+
+@pytest.mark.slow
+def test_diff_classifier_free_guidance_matches_released(diff_pipe, tiny_dirs):  # noqa: F811
+    _compare(diff_pipe, tiny_dirs[1], (40, 56), True, steps=3, guidance=1.2)

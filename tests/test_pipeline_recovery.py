@@ -51,7 +51,7 @@ def _heads(T=5, h=8, w=12, seed=0):
     return imap, log_z, mask
 
 
-def _ours(imap, log_z, mask, fixed, size=None, chunk=2):
+def _ours(imap, log_z, mask, fixed, size=None, chunk=2, projection=True):
     """Our recovery chunk by chunk, as the pipeline runs it."""
     nfs, lzs, vs = [], [], []
     for i in range(0, imap.shape[0], chunk):
@@ -62,6 +62,8 @@ def _ours(imap, log_z, mask, fixed, size=None, chunk=2):
         lzs.append(lz)
         vs.append(m.squeeze(1) > 0)
     nf_map, lz, valid = torch.cat(nfs), torch.cat(lzs), torch.cat(vs)
+    if not projection:  # per-pixel focal maps
+        return points_from_nf(nf_map, lz), valid
     if fixed:
         nf = pool_focal_fixed(nf_map, valid).expand(nf_map.shape[0], 2)
         return torch.cat([points_from_nf(nf[i : i + chunk], lz[i : i + chunk]) for i in range(0, len(lz), chunk)]), valid
@@ -69,15 +71,16 @@ def _ours(imap, log_z, mask, fixed, size=None, chunk=2):
     return points_from_nf(nf, lz), valid
 
 
-@pytest.mark.parametrize("fixed", [True, False])
+@pytest.mark.parametrize("fixed,projection", [(True, True), (False, True), (True, False)],
+                         ids=["fixed", "per-frame", "per-pixel"])
 @pytest.mark.parametrize("size", [None, (20, 30)])
-def test_recovery_matches_released_decode_point_map(fixed, size):
+def test_recovery_matches_released_decode_point_map(fixed, projection, size):
     imap, log_z, mask = _heads()
     ref = ReleasedPipeline.__new__(ReleasedPipeline)
     rp, rm = ref.decode_point_map(_Heads(imap, log_z, mask), torch.zeros(5, 4, 1, 1), chunk_size=2,
-                                  force_fixed_focal=fixed, need_resize=size is not None,
+                                  force_projection=projection, force_fixed_focal=fixed, need_resize=size is not None,
                                   height=size and size[0], width=size and size[1])
-    pts, valid = _ours(imap, log_z, mask, fixed, size)
+    pts, valid = _ours(imap, log_z, mask, fixed, size, projection=projection)
     assert torch.equal(valid, rm)
     assert torch.equal(pts, rp)
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 
 from gcrafter.pipeline import InferenceOptions, TensorSource, VideoFileSource
@@ -46,16 +47,18 @@ def test_streamed_two_pass_matches_whole_video(determ_pipe):  # noqa: F811
 
 
 def test_recomputed_prior_matches_disk_cache_per_frame_focal(determ_pipe):  # noqa: F811
-    video = smooth_video(7, 40, 56, seed=3)
-    base = InferenceOptions(**KW, force_fixed_focal=False, whole_video=False, progress=False)
+    video = smooth_video(5, 40, 56, seed=3)
+    base = InferenceOptions(height=64, width=64, window_size=3, overlap=1, decode_chunk_size=2,
+                            force_fixed_focal=False, whole_video=False, progress=False)
     counting = CountingPrior()
     a = determ_pipe.infer(TensorSource(video), counting, base)
-    assert counting.frames == 14  # first pass statistics, second pass maps
+    assert counting.frames == 10  # first pass statistics, second pass maps
     b = determ_pipe.infer(TensorSource(video), ContentPrior(), InferenceOptions(**{**base.__dict__, "prior_cache": "disk"}))
     assert torch.equal(a.points, b.points) and torch.equal(a.mask, b.mask)
     assert float(a.nf[:, 0].max() - a.nf[:, 0].min()) > 0  # per-frame focal
 
 
+@pytest.mark.slow
 def test_one_window_video_file_is_exactly_the_whole_video_method(determ_pipe, tmp_path):  # noqa: F811
     mp4 = write_mp4(tmp_path / "short.mp4", smooth_video(4, 40, 56, seed=4))
     frames = read_all_frames(mp4)

@@ -111,6 +111,21 @@ def test_load_prediction_formats_and_errors(tmp_path):
         load_prediction(tmp_path / "junk.npz")
 
 
+def test_prediction_written_by_the_inference_writer(tmp_path):
+    from gcrafter.export.npz import StreamingNpzWriter
+
+    T, H, W = 4, 6, 8
+    pm = np.random.default_rng(0).uniform(0.5, 2.0, (T, H, W, 3)).astype(np.float32)
+    K = np.tile([[7.0, 7.5, 3.5, 2.5]], (T, 1)).astype(np.float32)
+    with StreamingNpzWriter(tmp_path / "clip.npz", T, H, W) as w:
+        w.write(0, pm[:2], np.ones((2, H, W), bool))
+        w.write(2, pm[2:], np.ones((2, H, W), bool))
+        w.add_array("intrinsics", K)
+        w.add_array("focal", K[:, 0])
+    pred = load_prediction(tmp_path / "clip.npz")
+    assert np.allclose(pred.point_map, pm, rtol=1e-3) and pred.mask.all() and np.allclose(pred.K, K)
+
+
 def test_load_frames_video_and_folder(tmp_path):
     rng = np.random.default_rng(0)
     frames = np.repeat(np.repeat(rng.integers(0, 255, (4, 6, 8, 3), dtype=np.uint8), 4, 1), 4, 2)  # [4, 24, 32, 3] blocks

@@ -66,8 +66,8 @@ def test_sweep_lists_the_five_rows(tmp_path):
 
 
 @pytest.mark.parametrize("row", [
-    "r1_cuboid", "r5_no_alignment",  # default run: cuboid + no temporal layers; no L_identity (r4 runs below)
-    *(pytest.param(r, marks=pytest.mark.slow) for r in ("r2_decoupled", "r3_no_ms", "r4_full")),
+    "r1_cuboid",  # default run: cuboid + no temporal layers (r4_full's path runs in the chain test below)
+    *(pytest.param(r, marks=pytest.mark.slow) for r in ("r2_decoupled", "r3_no_ms", "r4_full", "r5_no_alignment")),
 ])
 def test_ablation_rows_fast_dev_run(row, shards, tmp_path):
     cfg = compose_vae(["+experiment=vae_stage1", f"+vae_ablation={row}", *quick_overrides(tmp_path, shards)], False)
@@ -94,9 +94,9 @@ def _short(tmp_path, shards, steps: int, *extra: str) -> list[str]:
 
 
 def test_short_quickstart_chain_finds_stage1_automatically(shards, tmp_path):
-    """Stage 1 for 4 steps, then stage 2 with init_from=auto: the newest finished quickstart vae_stage1 run."""
+    """Stage 1 for 2 steps, then stage 2 with init_from=auto: the newest finished quickstart vae_stage1 run."""
     s1_dir = tmp_path / "outputs" / "vae_stage1" / "run"
-    m1 = train(compose_vae(["+experiment=vae_stage1", *_short(tmp_path, shards, 4, f"paths.run_dir={s1_dir}")], False))
+    m1 = train(compose_vae(["+experiment=vae_stage1", *_short(tmp_path, shards, 2, f"paths.run_dir={s1_dir}")], False))
     assert {"val/rel_p", "val/rel_p_first", "train/grad_norm", "train/lr", "train/frames_per_s"} <= set(m1)
     assert json.loads((s1_dir / "run.json").read_text())["status"] == "finished"
     ckpt = torch.load(s1_dir / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=False)

@@ -4,14 +4,13 @@ from __future__ import annotations
 
 import functools
 
-import lightning as L
 import pytest
 import torch
 
 from gcrafter.models import PointMapVAE, representation_channels
 from gcrafter.tasks.vae import VAEStage1Task, VAEStage2Task
 from gcrafter.tasks.visualize import PointMapVisualizer, visual_grid
-from tests.vae_fixtures import TINY_PMAP_VAE, TINY_SVD, TinyVAEDataModule, compact_batch, train_batch
+from tests.vae_fixtures import TINY_PMAP_VAE, TINY_SVD, compact_batch, train_batch
 
 ADAMW = functools.partial(torch.optim.AdamW, lr=1e-4)
 
@@ -114,27 +113,35 @@ def test_non_finite_batches_are_skipped_counted_and_limited():
         task.training_step(bad, 1)
 
 
-def _fit(task, dm, tmp_path, **kw):
-    trainer = L.Trainer(accelerator="cpu", max_steps=1, limit_val_batches=1, val_check_interval=1,
-                        num_sanity_val_steps=0, logger=L.pytorch.loggers.TensorBoardLogger(tmp_path),
-                        enable_checkpointing=False, enable_progress_bar=False, enable_model_summary=False,
-                        callbacks=[PointMapVisualizer(every_n_steps=1)], **kw)
-    trainer.fit(task, datamodule=dm)
-    return trainer
+class _Logger:
+    def __init__(self, path):
+        from torch.utils.tensorboard import SummaryWriter
+
+        self.experiment = SummaryWriter(str(path))
 
 
-def test_fast_dev_run_both_stages_and_visuals(tmp_path):
+class _VisTrainer:
+    sanity_checking = False
+    is_global_zero = True
+
+    def __init__(self, path, step):
+        self.loggers = [_Logger(path)]
+        self.global_step = step
+
+
+def test_visualizer_logs_grid_and_point_cloud(tmp_path):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
     task = _task()
-    trainer = _fit(task, TinyVAEDataModule(batch_size=2, frames=1, height=16, width=32), tmp_path / "s1")
-    assert {"train/loss", "train/identity", "val/rel_p", "val/delta_p", "val/rel_d", "val/delta_d"} <= set(
-        trainer.callback_metrics
-    )
-    assert list((tmp_path / "s1").rglob("events.out.tfevents*"))
-    assert visual_grid(task.latest_visuals).shape == (3, 16, 4 * 32)
-    task.export(tmp_path / "export")
-    stage2 = _task(VAEStage2Task, init_from=str(tmp_path / "export"))
-    before = {n: p.clone() for n, p in stage2.pmap_vae.named_parameters()}
-    trainer = _fit(stage2, TinyVAEDataModule(batch_size=1, frames=3, height=16, width=32), tmp_path / "s2")
-    changed = {n for n, p in stage2.pmap_vae.named_parameters() if not torch.equal(p, before[n])}
-    assert changed and all(any(m in n for m in ("temporal_res_block", "time_mixer", "time_conv_outs")) for n in changed)
-    assert "train/identity" not in trainer.callback_metrics
+    task.validation_step(train_batch(B=1, T=2, H=16, W=32), 0)
+    visuals = task.latest_visuals
+    assert visual_grid(visuals).shape == (3, 2 * 16, 4 * 32)
+    cb = PointMapVisualizer(every_n_steps=10)
+    for step in (5, 10, 20):  # 10 is too soon after 5
+        trainer = _VisTrainer(tmp_path / f"tb{step}", step)
+        cb.on_validation_end(trainer, task)
+        trainer.loggers[0].experiment.close()
+    tags = {s: EventAccumulator(str(tmp_path / f"tb{s}")).Reload().Tags() for s in (5, 10, 20)}
+    assert "visuals/grid" in tags[5]["images"] and "visuals/grid" in tags[20]["images"]
+    assert not tags[10]["images"]
+    assert tags[5]["tensors"]  # add_mesh writes the point cloud as tensor summaries

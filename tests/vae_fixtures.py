@@ -1,12 +1,10 @@
-"""Test helpers of the VAE area: tiny configs, hand-made batches in the batch contract, a tiny DataModule."""
+"""Test helpers of the VAE area: tiny configs, hand-made batches in the batch contract, Hydra helpers."""
 
 from __future__ import annotations
 
 import math
 
-import lightning as L
 import torch
-from torch.utils.data import DataLoader, Dataset
 
 from gcrafter.data.targets import make_targets
 
@@ -77,38 +75,6 @@ def train_batch(representation: str = "decoupled", **kwargs) -> dict:
     """What training_step receives: the compact batch plus ``batch["targets"]`` (as ShardDataModule adds it)."""
     batch = compact_batch(**kwargs)
     return {**batch, "targets": make_targets(batch, representation=representation)}
-
-
-class _Clips(Dataset):
-    def __init__(self, n: int, T: int, H: int, W: int):
-        self.n, self.T, self.H, self.W = n, T, H, W
-
-    def __len__(self) -> int:
-        return self.n
-
-    def __getitem__(self, i: int) -> dict:
-        b = compact_batch(1, self.T, self.H, self.W, seed=i)
-        return {k: (v[0] if torch.is_tensor(v) else v[0]) for k, v in b.items()}
-
-
-class TinyVAEDataModule(L.LightningDataModule):
-    """Hand-made clips in the batch contract; ``on_after_batch_transfer`` adds ``batch["targets"]`` (as the real one)."""
-
-    def __init__(self, batch_size: int = 2, frames: int = 1, height: int = 32, width: int = 64, n: int = 8,
-                 representation: str = "decoupled"):
-        super().__init__()
-        self.ds = _Clips(n, frames, height, width)
-        self.batch_size = batch_size
-        self.representation = representation
-
-    def train_dataloader(self) -> DataLoader:
-        return DataLoader(self.ds, batch_size=self.batch_size)
-
-    def val_dataloader(self) -> DataLoader:
-        return DataLoader(self.ds, batch_size=self.batch_size)
-
-    def on_after_batch_transfer(self, batch: dict, dataloader_idx: int) -> dict:
-        return {**batch, "targets": make_targets(batch, representation=self.representation)}
 
 
 # -- the released state-dict layout, written out from the reference description (independent of our code) --

@@ -56,6 +56,8 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--lk-window", type=int, default=11, help="LK window size (pixels)")
     g.add_argument("--fb-threshold", type=float, default=1.0, help="LK forward-backward tolerance (pixels)")
     g.add_argument("--max-tracks-per-window", type=int, default=None, help="random subset per window")
+    g.add_argument("--track-edge-threshold", type=float, default=0.05,
+                   help="LK tracks keep half a window away from relative depth jumps above this (0 = off)")
     g = p.add_argument_group("cameras")
     g.add_argument("--intrinsics", default="auto", choices=["auto", "given", "shared", "per-frame"],
                    help="auto: from the npz (intrinsics/K/focal) or --K, else one least-squares fit for the clip")
@@ -148,6 +150,7 @@ def run(args: argparse.Namespace) -> dict:
     cfg = ReconstructConfig(
         window=args.window, overlap=args.overlap, intrinsics=intr, square_pixels=args.square_pixels,
         dynamic_dilate=args.dynamic_dilate, max_tracks_per_window=args.max_tracks_per_window,
+        seed_edge_threshold=args.track_edge_threshold,
         tracker=LKConfig(max_corners=args.max_corners, win_size=args.lk_window, fb_threshold=args.fb_threshold),
         pose=pose_cfg,
     )

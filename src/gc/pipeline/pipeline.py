@@ -122,6 +122,9 @@ class GeometryCrafterPipeline:
     """
 
     def __init__(self, components: Components, device: str | torch.device = "cpu", dtype: torch.dtype = torch.float32):
+        if getattr(components.point_map_vae, "representation", "decoupled") != "decoupled":
+            raise ValueError("the inference pipeline needs a decoupled point-map VAE (heads imap, log z, mask); "
+                             "got the cuboid ablation")
         self.variant = components.variant
         self.device = torch.device(device)
         self.dtype = dtype

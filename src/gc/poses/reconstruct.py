@@ -56,10 +56,19 @@ def resolve_intrinsics(point_map: np.ndarray, mask: np.ndarray, K: np.ndarray | 
     T = point_map.shape[0]
     if mode not in ("auto", "given", "shared", "per-frame"):
         raise ValueError(f"--intrinsics must be auto, given, shared or per-frame, got {mode!r}")
+    if K is not None:
+        K = np.broadcast_to(np.asarray(K, np.float64).reshape(-1, 4), (T, 4)).copy()
+        bad = not np.isfinite(K).all() or (K[:, :2] <= 0).any()
+        if bad and mode == "given":
+            raise ValueError(f"--intrinsics given: the intrinsics are not usable (need finite, positive fx, fy; frame 0: {K[0].tolist()})")
+        if bad:
+            log.warning("ignoring the given intrinsics (non-positive or non-finite focal, frame 0: %s); fitting them "
+                        "to the point map instead", K[0].tolist())
+            K = None
     if mode == "given" or (mode == "auto" and K is not None):
         if K is None:
             raise ValueError("--intrinsics given: no intrinsics in the prediction file and none passed with --K")
-        return np.broadcast_to(np.asarray(K, np.float64).reshape(-1, 4), (T, 4)).copy(), "given"
+        return K, "given"
     shared = mode in ("auto", "shared")
     Kt = estimate_intrinsics(torch.as_tensor(np.array(point_map)), torch.as_tensor(np.array(mask)), shared=shared, square=square)
     return Kt.numpy(), "shared fit" if shared else "per-frame fit"
@@ -117,7 +126,15 @@ def estimate_cameras(
     hidden = 0
     if tracks is None:
         avoid = avoid_mask(depth, dyn, cfg.seed_edge_threshold, cfg.tracker.win_size)
+        if avoid is not None:
+            free = float((mask & ~avoid).sum()) / max(float(mask.sum()), 1.0)
+            if free < 0.1:
+                log.warning("only %.1f%% of the valid pixels are trackable after removing dynamic masks and depth "
+                            "edges (a noisy point map? lower --track-edge-threshold, 0 disables it)", 100 * free)
         tracks = track_lk(frames, windows, dynamic=avoid, valid=mask, cfg=cfg.tracker, progress=progress)
+        if tracks.num_tracks == 0:
+            raise ValueError("the built-in tracker found no trackable static texture (check the point-map mask, "
+                             "--dynamic-masks and --track-edge-threshold, or pass --tracks)")
         source = "lk"
     else:
         if tracks.num_frames != T:

@@ -178,9 +178,9 @@ def track_lk(
 ) -> Tracks:
     """Track static-background corners with pyramidal Lucas-Kanade inside each window.
 
-    ``frames [T, H, W, 3]`` uint8 RGB (or ``[T, H, W]`` gray); ``dynamic [T, H, W]`` True on moving objects
-    (never seeded, and a track dies when it enters one); ``valid [T, H, W]`` where seeding is allowed (the
-    predicted point-map mask). Each step is forward-backward checked; dead tracks are replaced by new
+    ``frames [T, H, W, 3]`` uint8 RGB (or ``[T, H, W]`` gray); ``dynamic [T, H, W]`` True where tracks may
+    not live (moving objects, and e.g. the surroundings of depth edges): never seeded there, and a track
+    dies when it enters; ``valid [T, H, W]`` where seeding is allowed (the predicted point-map mask). Each step is forward-backward checked; dead tracks are replaced by new
     corners when the alive count drops below ``reseed_ratio * max_corners``. Returns windowed ``Tracks``.
     """
     cfg = cfg or LKConfig()

@@ -102,7 +102,7 @@ class UNetTask(TrainTask):
             prior.requires_grad_(False)
         object.__setattr__(self, "prior", prior)  # not a submodule: no prior weights in checkpoints or exports
         self.unet = build_unet(self.stage, unet, variant, self.use_prior, init_from, self.clip.embed_dim)
-        self.denoiser = EDMDenoiser(self.unet)
+        object.__setattr__(self, "denoiser", EDMDenoiser(self.unet))  # a view of self.unet, not a second copy
         if gradient_checkpointing:
             self.unet.enable_gradient_checkpointing()
         self.freeze_for_stage()
