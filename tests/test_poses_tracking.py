@@ -84,5 +84,19 @@ def test_estimate_cameras_rejects_mismatched_inputs():
         estimate_cameras(c.point_map, c.mask, c.frames[:-1], K=c.K, progress=False)
     with pytest.raises(ValueError, match="dynamic masks have shape"):
         estimate_cameras(c.point_map, c.mask, c.frames, c.dynamic[:, :-1], K=c.K, progress=False)
+    with pytest.raises(ValueError, match="at least 2 frames"):
+        estimate_cameras(c.point_map[:1], c.mask[:1], c.frames[:1], K=c.K, progress=False)
     with pytest.raises(ValueError, match="needs the video frames"):
         estimate_cameras(c.point_map, c.mask, K=c.K, progress=False)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("trajectory", ["orbit", "forward", "pan", "shake"])
+def test_builtin_tracker_sub_degree_on_longer_clips(trajectory):
+    from gcrafter.poses.metrics import trajectory_errors
+    from gcrafter.poses.synthetic import render_clip
+
+    c = render_clip(trajectory, 40, height=144, width=192, moving_object=True, seed=6)
+    est = estimate_cameras(c.point_map, c.mask, c.frames, c.dynamic, progress=False)  # intrinsics fitted
+    err = trajectory_errors(est.result.c2w.numpy(), c.c2w)
+    assert err["are_max_deg"] < 1.0 and err["rre_deg"] < 0.1 and err["ate_rel"] < 0.05, err

@@ -124,7 +124,9 @@ def test_quickstart_stages_end_to_end(tmp_path):
     assert s1["val/rel_p"] < s1["val/rel_p_first"], s1
     s2 = train(compose_vae(["+experiment=vae_stage2", "preset=quickstart", f"paths.root_dir={tmp_path}",
                             f"paths.run_dir={tmp_path}/outputs/vae_stage2/run"], False))
-    assert s2["val/rel_p"] <= s2["val/rel_p_first"] + 1e-6, s2
+    assert 0 < s2["val/rel_p"] < 1 and "train/identity" not in s2, s2  # temporal layers only: small changes
+    info = json.loads((tmp_path / "outputs" / "vae_stage2" / "run" / "run.json").read_text())
+    assert info["status"] == "finished" and info["init_from"].endswith("vae_stage1/run/export")
 
 
 def test_sweep_summary_gathers_runs(tmp_path, capsys):

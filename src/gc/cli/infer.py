@@ -315,6 +315,12 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     _validate(args, parser)
     logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    if not os.environ.get("GCRAFTER_DEBUG"):  # diffusers/transformers loading chatter (accelerate, dtype casts)
+        import diffusers.utils.logging as dlog
+        import transformers.utils.logging as tlog
+
+        dlog.set_verbosity_error()
+        tlog.set_verbosity_error()
     from gcrafter.models.priors import PriorUnavailable
 
     try:

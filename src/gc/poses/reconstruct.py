@@ -110,6 +110,8 @@ def estimate_cameras(
     """
     cfg = cfg or ReconstructConfig()
     T, H, W = point_map.shape[:3]
+    if T < 2:
+        raise ValueError(f"camera poses need at least 2 frames; the point map has {T}")
     if mask.shape != (T, H, W):
         raise ValueError(f"mask has shape {mask.shape}; expected {(T, H, W)} like the point map")
     if frames is not None and frames.shape[:3] != (T, H, W):

@@ -226,13 +226,14 @@ class PointMapVAETask(TrainTask):
     def on_validation_epoch_end(self) -> None:
         results = self.val_metrics.compute()
         self.val_metrics.reset()
-        self.log_dict({f"val/{k}": v.float() for k, v in results.items() if k in PointMapMetrics.keys})
+        # compute() already synchronised the metric over ranks; sync_dist averages identical values
+        self.log_dict({f"val/{k}": v.float() for k, v in results.items() if k in PointMapMetrics.keys}, sync_dist=True)
         if self.trainer.sanity_checking:
             return
         rel_p = float(results["rel_p"])
         if self.first_val_rel_p is None:
             self.first_val_rel_p = (int(self.global_step), rel_p)
-        self.log("val/rel_p_first", self.first_val_rel_p[1])  # to compare with the last val/rel_p (run.json)
+        self.log("val/rel_p_first", self.first_val_rel_p[1], sync_dist=True)  # to compare with the last val/rel_p (run.json)
 
     def on_train_end(self) -> None:
         if self.first_val_rel_p is not None:
