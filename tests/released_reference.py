@@ -5,7 +5,9 @@ follows the released operations one by one, quirks included: whole-video tensors
 ``feature_extractor`` called on tensors, kornia's ``create_meshgrid`` arithmetic, ``torch.quantile`` per frame,
 python-float disparity range, the overlap blend written into ``latents_all``, noise drawn once and rotated, the
 fixed focal built with ``torch.tensor([nfx, nfy])``. Newest release behaviour: prior frames are not rescaled
-(fix #2) and log-depth is resized in depth space (fix #3). It is not part of the package on purpose.
+(fix #2) and log-depth is resized in depth space (fix #3). One change: the size assertion uses the models' total
+downsampling (64 for the released models) so tiny test models can run at 32x32. It is not part of the package on
+purpose.
 """
 
 from __future__ import annotations
@@ -209,7 +211,9 @@ class ReleasedPipeline:
             window_size = num_frames
             overlap = 0
         stride = window_size - overlap
-        assert height % 64 == 0 and width % 64 == 0
+        # released: `% 64`, the released models' total downsampling; the tiny test models need only `% 8`
+        m = self.vae_scale_factor * 2 ** (len(self.unet.config.block_out_channels) - 1)
+        assert height % m == 0 and width % m == 0
         need_resize = original_height != height or original_width != width
         batch_size = 1
         device = self._execution_device

@@ -27,20 +27,20 @@ def _run(capsys, argv):
 
 
 def test_cli_single_window_outputs(tmp_path, tiny_dirs, determ_pipe, capsys):  # noqa: F811
-    mp4 = write_mp4(tmp_path / "clip.mp4", smooth_video(3, 40, 56, seed=5))
+    mp4 = write_mp4(tmp_path / "clip.mp4", smooth_video(3, 24, 40, seed=5))
     out = tmp_path / "out"
     rc, stdout, err = _run(capsys, [mp4, "--out", out, "--model-dir", tiny_dirs[0],
-                                    "--svd-dir", tiny_dirs[1], "--height", 64, "--width", 64, "--ply-every", 2, *COMMON])
+                                    "--svd-dir", tiny_dirs[1], "--height", 32, "--width", 32, "--ply-every", 2, *COMMON])
     assert rc == 0, err
     summary = json.loads(stdout.strip().splitlines()[-1])
-    assert summary["frames"] == 3 and summary["processing"] == [64, 64]
+    assert summary["frames"] == 3 and summary["processing"] == [32, 32]
     # npz in the released format, numpy alone
     data = np.load(out / "clip.npz")
-    assert data["point_map"].shape == (3, 40, 56, 3) and data["point_map"].dtype == np.float16
-    assert data["mask"].shape == (3, 40, 56) and data["mask"].dtype == np.bool_
+    assert data["point_map"].shape == (3, 24, 40, 3) and data["point_map"].dtype == np.float16
+    assert data["mask"].shape == (3, 24, 40) and data["mask"].dtype == np.bool_
     assert data["intrinsics"].shape == (3, 4) and data["nf"].shape == (3, 2) and data["focal"].shape == (3,)
     # same numbers as the Python API on the decoded frames (one window: the whole-video method exactly)
-    pts, mask = determ_pipe(read_all_frames(mp4), get_prior("flat"), height=64, width=64, window_size=110,
+    pts, mask = determ_pipe(read_all_frames(mp4), get_prior("flat"), height=32, width=32, window_size=110,
                             overlap=25, decode_chunk_size=3, progress=False)
     np.testing.assert_array_equal(data["point_map"], pts.numpy().astype(np.float16))
     np.testing.assert_array_equal(data["mask"], mask.numpy())
@@ -51,7 +51,7 @@ def test_cli_single_window_outputs(tmp_path, tiny_dirs, determ_pipe, capsys):  #
         ok, frame = cap.read()
         if not ok:
             break
-        assert frame.shape == (40, 56, 3)
+        assert frame.shape == (24, 40, 3)
         n += 1
     assert n == 3
     # PLY every 2nd frame, masked points with colours
@@ -64,20 +64,20 @@ def test_cli_single_window_outputs(tmp_path, tiny_dirs, determ_pipe, capsys):  #
 
 
 def test_cli_long_video_streams_with_downsample_and_tiny_random(tmp_path, determ_pipe, capsys):  # noqa: F811
-    mp4 = write_mp4(tmp_path / "long.mp4", smooth_video(7, 40, 56, seed=6))
+    mp4 = write_mp4(tmp_path / "long.mp4", smooth_video(7, 24, 40, seed=6))
     out = tmp_path / "out"
-    rc, _, err = _run(capsys, [mp4, "--out", out, "--tiny-random", "--height", 64, "--width", 64, "--window", 4,
+    rc, _, err = _run(capsys, [mp4, "--out", out, "--tiny-random", "--height", 32, "--width", 32, "--window", 4,
                                "--overlap", 2, "--downsample-ratio", 2, "--ply-every", 0, "--no-disparity-video",
                                "--focal", "per-frame", *COMMON])
     assert rc == 0, err
     data = np.load(out / "long.npz")
-    assert data["point_map"].shape == (7, 40, 56, 3)
+    assert data["point_map"].shape == (7, 24, 40, 3)
     assert sorted(p.name for p in out.iterdir()) == ["long.npz"]
     # --tiny-random writes the same seeded components as the fixture; compare with the whole-video method
     frames = downsample_frames(read_all_frames(mp4), 2.0)
-    pts, mask = determ_pipe(frames, get_prior("flat"), height=64, width=64, window_size=4, overlap=2,
+    pts, mask = determ_pipe(frames, get_prior("flat"), height=32, width=32, window_size=4, overlap=2,
                             decode_chunk_size=3, force_fixed_focal=False, progress=False)
-    pts, mask = upsample_results(pts, mask, 40, 56)
+    pts, mask = upsample_results(pts, mask, 24, 40)
     np.testing.assert_allclose(data["point_map"].astype(np.float32), pts.numpy(), rtol=2e-3, atol=2e-3)
     assert (data["mask"] != mask.numpy()).mean() < 1e-3
 
@@ -85,13 +85,13 @@ def test_cli_long_video_streams_with_downsample_and_tiny_random(tmp_path, determ
 def test_cli_benchmark_is_resumable(tmp_path, tiny_dirs, monkeypatch, capsys):  # noqa: F811
     bench = tmp_path / "bench" / "ddad"
     (bench / "a").mkdir(parents=True)
-    write_mp4(bench / "a" / "00000_00003_rgb.mp4", smooth_video(3, 48, 64, seed=7))
+    write_mp4(bench / "a" / "00000_00003_rgb.mp4", smooth_video(3, 24, 40, seed=7))
     (bench / "c").mkdir()
     (bench / "c" / "00000_00003_rgb.mp4").write_bytes(b"corrupt")
     lines = [f"{s}/00000_00003_rgb.mp4 {s}/00000_00003_data.hdf5" for s in ("a", "c")]
     (bench / "filename_list.txt").write_text("\n".join(lines) + "\n")
     # the released DDAD setting is 384x640 after a x3 downsample; shrink it for the test
-    monkeypatch.setitem(infer.BENCHMARK_SETTINGS, "ddad", {"height": 64, "width": 64, "downsample_ratio": 2.0})
+    monkeypatch.setitem(infer.BENCHMARK_SETTINGS, "ddad", {"height": 32, "width": 32, "downsample_ratio": 2.0})
     pred = tmp_path / "pred"
     argv = ["--benchmark", bench, "--out", pred, "--model-dir", tiny_dirs[0], "--svd-dir", tiny_dirs[1], *COMMON]
     rc, out, err = _run(capsys, argv)
@@ -100,7 +100,7 @@ def test_cli_benchmark_is_resumable(tmp_path, tiny_dirs, monkeypatch, capsys):  
     assert result == {"benchmark": "ddad", "clips": 2, "done": 1, "skipped_existing": 0, "failed": 1}
     out_a = pred / "ddad" / "a" / "00000_00003_rgb.npz"
     data = np.load(out_a)
-    assert data["point_map"].shape == (3, 48, 64, 3) and data["mask"].shape == (3, 48, 64)
+    assert data["point_map"].shape == (3, 24, 40, 3) and data["mask"].shape == (3, 24, 40)
     assert float(np.ptp(data["nf"][:, 0])) > 0  # run.sh: per-frame focal
     assert not (pred / "ddad" / "c").exists() or not any((pred / "ddad" / "c").iterdir())
     # second run: the complete output is kept
@@ -113,7 +113,7 @@ def test_cli_benchmark_is_resumable(tmp_path, tiny_dirs, monkeypatch, capsys):  
     out_a.write_bytes(b"PK broken")
     rc, out, _ = _run(capsys, argv)
     assert json.loads(out.strip().splitlines()[-1])["done"] == 1
-    assert np.load(out_a)["mask"].shape == (3, 48, 64)
+    assert np.load(out_a)["mask"].shape == (3, 24, 40)
 
 
 @pytest.mark.parametrize("case", ["missing", "zero-frames", "unreadable", "aspect", "no-model", "bad-size"])

@@ -1,7 +1,8 @@
 """Numerical parity with the released pipelines (test-only restatement in ``tests/released_reference.py``).
 
 Same tiny random components, inputs and prior; both resize paths, both focal modes, several windows with
-decode chunks that straddle window boundaries.
+decode chunks that straddle window boundaries. The tiny components downsample x8 in total, so 32x32 is a valid
+processing size for them (the released models need multiples of 64).
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ def _reference(pipe, svd_dir) -> ReleasedPipeline:
 def _compare(pipe, svd_dir, in_hw, fixed, seed=0, steps=5, low_memory=False, guidance=1.0, frames=T, chunk=CHUNK):
     video = smooth_video(frames, *in_hw, seed=seed)
     prior = ContentPrior()
-    kw = dict(height=64, width=64, window_size=WINDOW, overlap=OVERLAP, decode_chunk_size=chunk, force_fixed_focal=fixed,
+    kw = dict(height=32, width=32, window_size=WINDOW, overlap=OVERLAP, decode_chunk_size=chunk, force_fixed_focal=fixed,
               num_inference_steps=steps, guidance_scale=guidance)
     pts, mask = pipe(video, prior, generator=torch.Generator().manual_seed(seed), progress=False,
                      low_memory=low_memory, **kw)
@@ -38,7 +39,7 @@ def _compare(pipe, svd_dir, in_hw, fixed, seed=0, steps=5, low_memory=False, gui
     return pts, mask
 
 
-@pytest.mark.parametrize("in_hw,fixed", [((40, 56), True), ((64, 64), False)], ids=["resize-fixed", "native-per-frame"])
+@pytest.mark.parametrize("in_hw,fixed", [((24, 40), True), ((32, 32), False)], ids=["resize-fixed", "native-per-frame"])
 def test_determ_matches_released(determ_pipe, tiny_dirs, in_hw, fixed):  # noqa: F811
     pts, _ = _compare(determ_pipe, tiny_dirs[1], in_hw, fixed, low_memory=not fixed)
     # focal modes: one (nfx, nfy) for the video, or a different one per frame
@@ -53,12 +54,12 @@ def test_determ_matches_released(determ_pipe, tiny_dirs, in_hw, fixed):  # noqa:
 
 def test_diff_matches_released(diff_pipe, tiny_dirs):  # noqa: F811
     # windows [0,4) [2,6), decode chunks [0,4) [4,6); 5 steps in the slow grid
-    _compare(diff_pipe, tiny_dirs[1], (40, 56), False, steps=2, frames=6, chunk=4)
+    _compare(diff_pipe, tiny_dirs[1], (24, 40), False, steps=2, frames=6, chunk=4)
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("variant", ["determ", "diff"])
-@pytest.mark.parametrize("in_hw", [(40, 56), (64, 64)])
+@pytest.mark.parametrize("in_hw", [(24, 40), (32, 32)])
 @pytest.mark.parametrize("fixed", [True, False])
 def test_released_parity_grid(determ_pipe, diff_pipe, tiny_dirs, variant, in_hw, fixed):  # noqa: F811
     pipe = determ_pipe if variant == "determ" else diff_pipe
@@ -67,4 +68,4 @@ def test_released_parity_grid(determ_pipe, diff_pipe, tiny_dirs, variant, in_hw,
 
 @pytest.mark.slow
 def test_diff_classifier_free_guidance_matches_released(diff_pipe, tiny_dirs):  # noqa: F811
-    _compare(diff_pipe, tiny_dirs[1], (40, 56), True, steps=3, guidance=1.2)
+    _compare(diff_pipe, tiny_dirs[1], (24, 40), True, steps=3, guidance=1.2)

@@ -15,7 +15,7 @@ from tests.pipeline_fixtures import (  # noqa: F401
     write_mp4,
 )
 
-KW = dict(height=64, width=64, window_size=4, overlap=2, decode_chunk_size=3)
+KW = dict(height=32, width=32, window_size=4, overlap=2, decode_chunk_size=3)
 
 
 class CountingPrior(ContentPrior):
@@ -28,7 +28,7 @@ class CountingPrior(ContentPrior):
 
 
 def test_streamed_two_pass_matches_whole_video(determ_pipe):  # noqa: F811
-    video = smooth_video(7, 40, 56, seed=2)
+    video = smooth_video(7, 24, 40, seed=2)
     prior = ContentPrior()
     whole_pts, whole_mask = determ_pipe(video, prior, force_fixed_focal=True, progress=False, **KW)
     opts = InferenceOptions(**{k: v for k, v in KW.items() if k != "window_size"}, window_size=4,
@@ -47,8 +47,8 @@ def test_streamed_two_pass_matches_whole_video(determ_pipe):  # noqa: F811
 
 
 def test_recomputed_prior_matches_disk_cache_per_frame_focal(determ_pipe):  # noqa: F811
-    video = smooth_video(5, 40, 56, seed=3)
-    base = InferenceOptions(height=64, width=64, window_size=3, overlap=1, decode_chunk_size=2,
+    video = smooth_video(5, 24, 40, seed=3)
+    base = InferenceOptions(height=32, width=32, window_size=3, overlap=1, decode_chunk_size=2,
                             force_fixed_focal=False, whole_video=False, progress=False)
     counting = CountingPrior()
     a = determ_pipe.infer(TensorSource(video), counting, base)
@@ -60,7 +60,7 @@ def test_recomputed_prior_matches_disk_cache_per_frame_focal(determ_pipe):  # no
 
 @pytest.mark.slow
 def test_one_window_video_file_is_exactly_the_whole_video_method(determ_pipe, tmp_path):  # noqa: F811
-    mp4 = write_mp4(tmp_path / "short.mp4", smooth_video(4, 40, 56, seed=4))
+    mp4 = write_mp4(tmp_path / "short.mp4", smooth_video(4, 24, 40, seed=4))
     frames = read_all_frames(mp4)
     prior = CountingPrior()
     res = determ_pipe.infer(VideoFileSource(mp4), prior, InferenceOptions(**KW, progress=False))

@@ -185,10 +185,11 @@ def run_video(
     base, source = sources or open_checked(video, args, settings)
     H0, W0 = base.height, base.width
     T = source.count()
+    m = pipe.size_multiple
     if "height" in settings:
-        h, w = processing_size(source.height, source.width, settings["height"], settings["width"])
+        h, w = processing_size(source.height, source.width, settings["height"], settings["width"], multiple=m)
     else:
-        h, w = processing_size(source.height, source.width, args.height, args.width, args.max_res)
+        h, w = processing_size(source.height, source.width, args.height, args.width, args.max_res, multiple=m)
     focal = args.focal or settings.get("focal", "fixed")
     opts = InferenceOptions(
         height=h, width=w, window_size=args.window, overlap=args.overlap, decode_chunk_size=args.decode_chunk_size,

@@ -54,7 +54,7 @@ from .recovery import (
     pool_focal_per_frame,
     resize_decoded,
 )
-from .resize import MULTIPLE, resize_video
+from .resize import resize_video
 from .sources import FrameSource, TensorSource
 from .stitching import LatentStitcher, WindowPlan, plan_windows, renoise_overlap, rotate_noise
 
@@ -159,6 +159,11 @@ class GeometryCrafterPipeline:
         return 2 ** (len(self.vae.config.block_out_channels) - 1)
 
     @property
+    def size_multiple(self) -> int:
+        """Processing sizes must be multiples of this: VAE x UNet downsampling (64 for the released models)."""
+        return self.vae_scale_factor * 2 ** (len(self.unet.config.block_out_channels) - 1)
+
+    @property
     def scaling_factor(self) -> float:
         return float(self.vae.config.scaling_factor)
 
@@ -209,9 +214,10 @@ class GeometryCrafterPipeline:
         """Run the pipeline on ``source``; yields :class:`ResultChunk` s in frame order."""
         T, H, W = source.count(), source.height, source.width
         h, w = opts.height or H, opts.width or W
-        if h % MULTIPLE or w % MULTIPLE:
-            raise ValueError(f"processing size {h}x{w}: height and width must be multiples of {MULTIPLE} "
-                             "(see gcrafter.pipeline.processing_size)")
+        m = self.size_multiple
+        if h % m or w % m:
+            raise ValueError(f"processing size {h}x{w}: height and width must be multiples of {m} "
+                             "(the models' total downsampling; see gcrafter.pipeline.processing_size)")
         if opts.decode_chunk_size < 1:
             raise ValueError(f"--decode-chunk-size must be >= 1, got {opts.decode_chunk_size}")
         if opts.prior_cache not in ("recompute", "disk"):

@@ -1,7 +1,8 @@
 """Resolution handling: the processing size (multiples of 64), the input downsample ratio, resizes.
 
-The UNet and both VAEs need a processing size in multiples of 64. The released ``run.py`` asserts it; here a
-size that is not a multiple is rounded to the nearest one (at least 64) and the change is logged. The frames
+The UNet and both VAEs need a processing size in multiples of their total downsampling, 64 for the released
+models (``GeometryCrafterPipeline.size_multiple``). The released ``run.py`` asserts it; here a size that is not
+a multiple is rounded to the nearest one (at least one multiple) and the change is logged. The frames
 are resized to the processing size inside the pipeline (bicubic + antialias) and the results come back at the
 pipeline's input size. ``downsample_ratio > 1`` (released ``run.py``, used for DDAD) first shrinks the frames
 (bicubic + antialias, ``round(H / r) x round(W / r)``) and upsamples the point maps bilinearly at the end,
@@ -27,7 +28,7 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-MULTIPLE = 64  # the UNet's total down-sampling (VAE x8, UNet x8)
+MULTIPLE = 64  # the released models' total downsampling (VAE x8, UNet x8)
 
 
 def round_to_multiple(x: float, multiple: int = MULTIPLE) -> int:
