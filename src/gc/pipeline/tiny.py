@@ -25,6 +25,7 @@ from diffusers import AutoencoderKLTemporalDecoder, EulerDiscreteScheduler
 
 from gcrafter.models import PointMapVAE
 from gcrafter.models.conditioning import TINY_CLIP_CONFIG, ClipFrameEncoder
+from gcrafter.models.edm import SVD_XT_SCHEDULER_CONFIG
 from gcrafter.models.unet import UNetSpatioTemporalConditionModelVid2vid, tiny_unet_config
 
 __all__ = ["SVD_XT_SCHEDULER_CONFIG", "TINY_PMAP_VAE_CONFIG", "TINY_SVD_VAE", "write_tiny_components"]
@@ -51,22 +52,6 @@ TINY_PMAP_VAE_CONFIG = {
     "offset_scale_factor": 0.1,
 }
 
-# stabilityai/stable-video-diffusion-img2vid-xt scheduler/scheduler_config.json
-SVD_XT_SCHEDULER_CONFIG = {
-    "beta_end": 0.012,
-    "beta_schedule": "scaled_linear",
-    "beta_start": 0.00085,
-    "interpolation_type": "linear",
-    "num_train_timesteps": 1000,
-    "prediction_type": "v_prediction",
-    "sigma_max": 700.0,
-    "sigma_min": 0.002,
-    "steps_offset": 1,
-    "timestep_spacing": "leading",
-    "timestep_type": "continuous",
-    "trained_betas": None,
-    "use_karras_sigmas": True,
-}
 
 MODEL_INDEX = {
     "_class_name": "StableVideoDiffusionPipeline",
