@@ -189,6 +189,10 @@ def test_load_svd_vae_tiny_and_local_folder(tmp_path):
     torch.manual_seed(0)
     vae = load_svd_vae(tiny_config=TINY_SVD["tiny_vae"])
     assert vae.config.latent_channels == 4
+    state = torch.random.get_rng_state()
+    again = load_svd_vae(tiny_config=TINY_SVD["tiny_vae"])  # the same weights whatever the global seed
+    assert torch.equal(torch.random.get_rng_state(), state)
+    assert all(torch.equal(a, b) for a, b in zip(vae.state_dict().values(), again.state_dict().values()))
     vae.save_pretrained(tmp_path / "svd" / "vae", variant="fp16")
     loaded = load_svd_vae(svd_dir=tmp_path / "svd")
     assert next(loaded.parameters()).dtype == torch.float32

@@ -5,6 +5,7 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
+import torch
 from diffusers import AutoencoderKLTemporalDecoder
 
 __all__ = ["TINY_SVD_VAE_CONFIG", "load_svd_vae"]
@@ -22,17 +23,22 @@ TINY_SVD_VAE_CONFIG = {
 }
 
 
-def load_svd_vae(svd_dir: str | Path | None = None, tiny_config: dict | None = None) -> AutoencoderKLTemporalDecoder:
+def load_svd_vae(
+    svd_dir: str | Path | None = None, tiny_config: dict | None = None, tiny_seed: int = 0
+) -> AutoencoderKLTemporalDecoder:
     """Load ``<svd_dir>/vae`` (the ``fp16`` variant when present, upcast to fp32) or build a tiny random one.
 
     Exactly one source: ``svd_dir`` (a local Stable Video Diffusion folder with ``vae/``) or ``tiny_config``
-    (``AutoencoderKLTemporalDecoder`` kwargs, randomly initialised from the current torch seed). Nothing is
+    (``AutoencoderKLTemporalDecoder`` kwargs, randomly initialised from ``tiny_seed`` without touching the
+    global RNG, so every stage and run of a quickstart shares the same frozen "SVD" VAE). Nothing is
     downloaded. The scaling factor is always read from ``vae.config.scaling_factor``.
     """
     if (svd_dir is None) == (tiny_config is None):
         raise ValueError("load_svd_vae: give exactly one of svd_dir (a local SVD folder) or tiny_config")
     if tiny_config is not None:
-        return AutoencoderKLTemporalDecoder(**dict(tiny_config))
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(tiny_seed)
+            return AutoencoderKLTemporalDecoder(**dict(tiny_config))
     vae_dir = Path(svd_dir) / "vae"
     if not (vae_dir / "config.json").is_file():
         raise FileNotFoundError(
