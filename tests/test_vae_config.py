@@ -65,10 +65,7 @@ def test_sweep_lists_the_five_rows(tmp_path):
     assert s2.init_from == f"{tmp_path}/ms/r4_full"
 
 
-@pytest.mark.parametrize("row", [
-    "r1_cuboid",  # default run: cuboid + no temporal layers (r4_full's path runs in the chain test below)
-    *(pytest.param(r, marks=pytest.mark.slow) for r in ("r2_decoupled", "r3_no_ms", "r4_full", "r5_no_alignment")),
-])
+@pytest.mark.parametrize("row", ABLATION_ROWS)
 def test_ablation_rows_fast_dev_run(row, shards, tmp_path):
     cfg = compose_vae(["+experiment=vae_stage1", f"+vae_ablation={row}", *quick_overrides(tmp_path, shards)], False)
     metrics = train(cfg)
@@ -124,7 +121,7 @@ def test_quickstart_stages_end_to_end(tmp_path):
     assert s1["val/rel_p"] < s1["val/rel_p_first"], s1
     s2 = train(compose_vae(["+experiment=vae_stage2", "preset=quickstart", f"paths.root_dir={tmp_path}",
                             f"paths.run_dir={tmp_path}/outputs/vae_stage2/run"], False))
-    assert 0 < s2["val/rel_p"] < 1 and "train/identity" not in s2, s2  # temporal layers only: small changes
+    assert s2["val/rel_p"] < s2["val/rel_p_first"] and "train/identity" not in s2, s2  # first = before training
     info = json.loads((tmp_path / "outputs" / "vae_stage2" / "run" / "run.json").read_text())
     assert info["status"] == "finished" and info["init_from"].endswith("vae_stage1/run/export")
 

@@ -136,6 +136,7 @@ def test_visualizer_logs_grid_and_point_cloud(tmp_path):
     task.validation_step(train_batch(B=1, T=2, H=16, W=32), 0)
     visuals = task.latest_visuals
     assert visual_grid(visuals).shape == (3, 2 * 16, 4 * 32)
+    visuals["pred_mask"] = visuals["gt_mask"].clone()  # an untrained mask head may mark everything invalid
     cb = PointMapVisualizer(every_n_steps=10)
     for step in (5, 10, 20):  # 10 is too soon after 5
         trainer = _VisTrainer(tmp_path / f"tb{step}", step)

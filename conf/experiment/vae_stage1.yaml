@@ -14,3 +14,5 @@ stage:
     batch_size: 2
     frames: [1, 1]
     val_every: 25
+trainer:
+  num_sanity_val_steps: -1     # a full validation before training: val/rel_p_first is the starting point

@@ -14,3 +14,5 @@ stage:
     batch_size: 1
     frames: [2, 4]
     val_every: 20
+trainer:
+  num_sanity_val_steps: -1     # a full validation before training: val/rel_p_first is the starting point

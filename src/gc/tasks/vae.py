@@ -112,7 +112,7 @@ class PointMapVAETask(TrainTask):
         self.freeze_for_stage()
         self.val_metrics = PointMapMetrics()
         self.latest_visuals: dict[str, torch.Tensor] = {}
-        self.first_val_rel_p: tuple[int, float] | None = None  # (step, val/rel_p) of the first validation
+        self.first_val_rel_p: tuple[int, float] | None = None  # (step, val/rel_p) of the first validation pass
 
     # -- networks ---------------------------------------------------------------------------------------
 
@@ -228,12 +228,11 @@ class PointMapVAETask(TrainTask):
         self.val_metrics.reset()
         # compute() already synchronised the metric over ranks; sync_dist averages identical values
         self.log_dict({f"val/{k}": v.float() for k, v in results.items() if k in PointMapMetrics.keys}, sync_dist=True)
-        if self.trainer.sanity_checking:
-            return
         rel_p = float(results["rel_p"])
-        if self.first_val_rel_p is None:
+        if self.first_val_rel_p is None:  # the sanity pass before training (num_sanity_val_steps=-1) or the first
             self.first_val_rel_p = (int(self.global_step), rel_p)
-        self.log("val/rel_p_first", self.first_val_rel_p[1], sync_dist=True)  # to compare with the last val/rel_p (run.json)
+        if not self.trainer.sanity_checking:  # Lightning drops what is logged during the sanity pass
+            self.log("val/rel_p_first", self.first_val_rel_p[1], sync_dist=True)  # vs the last val/rel_p (run.json)
 
     def on_train_end(self) -> None:
         if self.first_val_rel_p is not None:
