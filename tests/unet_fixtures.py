@@ -13,33 +13,15 @@ from diffusers import UNetSpatioTemporalConditionModel
 
 from gcrafter.models import PointMapVAE
 from gcrafter.models.unet import tiny_unet_config
+from tests.vae_fixtures import TINY_PMAP_VAE  # noqa: F401  (re-exported for the UNet tests)
+from tests.vae_fixtures import TINY_SVD as VAE_TINY_SVD
 
-TINY_SVD = {
-    "dir": None,
-    "tiny_vae": {
-        "block_out_channels": [32, 64],
-        "in_channels": 3,
-        "out_channels": 3,
-        "down_block_types": ["DownEncoderBlock2D", "DownEncoderBlock2D"],
-        "latent_channels": 4,
-        "layers_per_block": 1,
-    },
+TINY_SVD = {  # the VAE area's tiny SVD parts plus a tiny CLIP image encoder
+    **VAE_TINY_SVD,
     "tiny_image_encoder": {
         "hidden_size": 32, "intermediate_size": 37, "projection_dim": 32, "num_hidden_layers": 1,
         "num_attention_heads": 4, "image_size": 224, "patch_size": 32,
     },
-}
-TINY_PMAP_VAE = {
-    "in_channels": 4,
-    "latent_channels": 4,
-    "enc_down_block_types": ["DownEncoderBlock2D", "DownEncoderBlock2D"],
-    "enc_block_out_channels": [32, 64],
-    "enc_layers_per_block": 1,
-    "dec_block_out_channels": [64, 64],
-    "dec_layers_per_block": 1,
-    "out_channels": [1, 1, 1],
-    "mid_block_add_attention": True,
-    "offset_scale_factor": 0.1,
 }
 TINY_UNET = {"pretrained": None, "tiny": {"block_out_channels": [32, 64], "layers_per_block": 1}}
 

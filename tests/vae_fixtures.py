@@ -7,6 +7,7 @@ import math
 import torch
 
 from gcrafter.data.targets import make_targets
+from gcrafter.models.svd_vae import TINY_SVD_VAE_CONFIG
 
 TINY_PMAP_VAE = {
     "in_channels": 4,
@@ -20,17 +21,7 @@ TINY_PMAP_VAE = {
     "mid_block_add_attention": True,
     "offset_scale_factor": 0.1,
 }
-TINY_SVD = {
-    "dir": None,
-    "tiny_vae": {
-        "block_out_channels": [32, 64],
-        "in_channels": 3,
-        "out_channels": 3,
-        "down_block_types": ["DownEncoderBlock2D", "DownEncoderBlock2D"],
-        "latent_channels": 4,
-        "layers_per_block": 1,
-    },
-}
+TINY_SVD = {"dir": None, "tiny_vae": dict(TINY_SVD_VAE_CONFIG)}
 
 
 def compact_batch(B: int = 2, T: int = 1, H: int = 32, W: int = 64, seed: int = 0) -> dict:

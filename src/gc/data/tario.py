@@ -60,6 +60,14 @@ def _field(raw: bytes) -> str:
     return raw.split(b"\0", 1)[0].decode("utf-8", "surrogateescape")
 
 
+def _header_name(header: bytes) -> str:
+    """A member's path from its 512-byte header (ustar prefix joined when present)."""
+    name = _field(header[:100])
+    if header[257:262] == b"ustar" and header[345:346] != b"\0":
+        name = _field(header[345:500]) + "/" + name
+    return name
+
+
 def _octal(raw: bytes) -> int:
     if raw[:1] == b"\x80":  # GNU base-256 for large sizes
         return int.from_bytes(raw[1:], "big")
@@ -116,11 +124,7 @@ def _lazy_members(stream, size_limit: int) -> Iterator[tuple[str, bytes | LazyMe
             raise TarFormatError(f"archive truncated inside member {_field(header[:100])!r} "
                                  f"({size_limit - pos} of {padded} bytes)")
         kind = header[156:157]
-        name = long_name
-        if name is None:
-            name = header[:100].split(b"\0", 1)[0].decode("utf-8", "surrogateescape")
-            if header[257:262] == b"ustar" and header[345:346] != b"\0":
-                name = _field(header[345:500]) + "/" + name
+        name = long_name if long_name is not None else _header_name(header)
         if kind in (b"0", b"\0", b"7"):
             long_name = None
             if name.endswith(EAGER_SUFFIXES):
@@ -160,11 +164,7 @@ def iter_tar_members(stream, lazy: bool = False) -> Iterator[tuple[str, bytes | 
         size = _octal(header[124:136])
         padded = size + (-size) % _BLOCK
         kind = header[156:157]
-        name = long_name
-        if name is None:
-            name = header[:100].split(b"\0", 1)[0].decode("utf-8", "surrogateescape")
-            if header[257:262] == b"ustar" and header[345:346] != b"\0":
-                name = _field(header[345:500]) + "/" + name
+        name = long_name if long_name is not None else _header_name(header)
         block = read(padded)
         if len(block) != padded:
             raise TarFormatError(f"archive truncated inside member {name!r} ({len(block)} of {padded} bytes)")

@@ -25,6 +25,7 @@ from gcrafter.models.edm import DETERM_SIGMA, EDMDenoiser, euler_sample, karras_
 from gcrafter.models.pmap_recovery import heads_to_points
 from gcrafter.models.priors import prior_name
 from gcrafter.models.unet import temporal_parameters
+from gcrafter.tasks.visualize import first_clip_visuals
 
 from .task_base import TrainTask, describe_factory, plain
 from .unet_build import (
@@ -217,13 +218,7 @@ class UNetTask(TrainTask):
         points, pred_mask = self.decode(self.sample(inputs, generator=gen))
         self.val_metrics.update(points.float(), targets["points"].float(), targets["mask"])
         if batch_idx == 0:
-            self.latest_visuals = {
-                "rgb": ((targets["video"][0].float() + 1.0) / 2.0).clamp(0, 1).cpu(),  # [T, 3, H, W]
-                "gt_points": targets["points"][0].float().cpu(),  # [T, H, W, 3]
-                "gt_mask": targets["mask"][0].cpu(),  # [T, H, W]
-                "pred_points": points[0].float().cpu(),  # [T, H, W, 3]
-                "pred_mask": pred_mask[0].cpu(),  # [T, H, W]
-            }
+            self.latest_visuals = first_clip_visuals(targets, points, pred_mask)
 
     def on_validation_epoch_end(self) -> None:
         results = self.val_metrics.compute()

@@ -20,6 +20,7 @@ from gcrafter.losses import VAEObjective
 from gcrafter.metrics import PointMapMetrics
 from gcrafter.models import PointMapVAE, load_svd_vae, representation_channels
 from gcrafter.models.pmap_recovery import heads_to_points
+from gcrafter.tasks.visualize import first_clip_visuals
 
 from .task_base import TrainTask, describe_factory, plain
 
@@ -215,13 +216,7 @@ class PointMapVAETask(TrainTask):
         points, pred_mask = heads_to_points(out["heads"], self.representation)  # [B, T, H, W, 3], [B, T, H, W]
         self.val_metrics.update(points.float(), targets["points"].float(), targets["mask"])
         if batch_idx == 0:
-            self.latest_visuals = {
-                "rgb": ((targets["video"][0].float() + 1.0) / 2.0).clamp(0, 1).cpu(),  # [T, 3, H, W]
-                "gt_points": targets["points"][0].float().cpu(),  # [T, H, W, 3]
-                "gt_mask": targets["mask"][0].cpu(),  # [T, H, W]
-                "pred_points": points[0].float().cpu(),  # [T, H, W, 3]
-                "pred_mask": pred_mask[0].cpu(),  # [T, H, W]
-            }
+            self.latest_visuals = first_clip_visuals(targets, points, pred_mask)
 
     def on_validation_epoch_end(self) -> None:
         results = self.val_metrics.compute()

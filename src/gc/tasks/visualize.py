@@ -18,9 +18,23 @@ import logging
 import lightning as L
 import torch
 
-__all__ = ["PointMapVisualizer", "disparity_image", "visual_grid"]
+__all__ = ["PointMapVisualizer", "disparity_image", "first_clip_visuals", "visual_grid"]
 
 log = logging.getLogger(__name__)
+
+
+def first_clip_visuals(targets: dict, points: torch.Tensor, pred_mask: torch.Tensor) -> dict[str, torch.Tensor]:
+    """The dict tasks expose as ``latest_visuals``: the first clip of a batch, on the CPU.
+
+    ``targets`` from ``make_targets``; ``points [B, T, H, W, 3]`` and ``pred_mask [B, T, H, W]`` predicted.
+    """
+    return {
+        "rgb": ((targets["video"][0].float() + 1.0) / 2.0).clamp(0, 1).cpu(),  # [T, 3, H, W]
+        "gt_points": targets["points"][0].float().cpu(),  # [T, H, W, 3]
+        "gt_mask": targets["mask"][0].cpu(),  # [T, H, W]
+        "pred_points": points[0].float().cpu(),  # [T, H, W, 3]
+        "pred_mask": pred_mask[0].cpu(),  # [T, H, W]
+    }
 
 
 def disparity_image(points: torch.Tensor, mask: torch.Tensor, ref_mask: torch.Tensor | None = None) -> torch.Tensor:
