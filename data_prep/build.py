@@ -98,6 +98,7 @@ class BuildResult:
     built: int
     reused: int
     skipped: dict[str, int]
+    skipped_inputs: list[dict] = field(default_factory=list)  # files/scenes the reader left out while listing
 
 
 def plan_clips(reader: Reader, sequences: list[SequenceRef], clip_len: int) -> list[PlannedClip]:
@@ -403,12 +404,13 @@ def build(reader: Reader, out_root: str | Path, opts: BuildOptions) -> BuildResu
             examples.setdefault(reason, []).extend(ex)
     examples = {k: v[:MAX_EXAMPLES] for k, v in sorted(examples.items())}
     records = [r.record for r in ordered if r.record is not None]
+    skipped_inputs = [{"input": what, "reason": why} for what, why in getattr(reader, "skipped", [])]
     old = read_manifest(dataset_dir)
     if old is not None and old.get("dataset") not in (None, reader.name):
         raise ValueError(f"{dataset_dir / 'manifest.json'} belongs to dataset {old.get('dataset')!r}, not {reader.name!r}")
     manifest = write_manifest(
         dataset_dir, dataset=reader.name, split=opts.split, build_args=args, shards=records, skipped=dict(skipped),
-        skipped_examples=examples, video=bool(reader.video), metric=bool(reader.metric), height=opts.height,
-        width=opts.width,
+        skipped_examples=examples, skipped_inputs=skipped_inputs, video=bool(reader.video),
+        metric=bool(reader.metric), height=opts.height, width=opts.width,
     )
-    return BuildResult(manifest, built=len(tasks), reused=reused, skipped=dict(skipped))
+    return BuildResult(manifest, built=len(tasks), reused=reused, skipped=dict(skipped), skipped_inputs=skipped_inputs)

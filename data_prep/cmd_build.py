@@ -66,6 +66,10 @@ def print_summary(result: BuildResult, out_dir: Path, file=None) -> None:
         print(f"skipped frames: {total} ({reasons}); examples in {out_dir / 'manifest.json'}", file=file)
     else:
         print("skipped frames: 0", file=file)
+    if result.skipped_inputs:
+        first = result.skipped_inputs[0]
+        print(f"skipped inputs while listing: {len(result.skipped_inputs)} (e.g. {first['input']}: {first['reason']}); "
+              f"all in {out_dir / 'manifest.json'} (splits.{split}.skipped_inputs)", file=file)
 
 
 def options_from_args(args: argparse.Namespace, **extra) -> BuildOptions:

@@ -191,6 +191,15 @@ def test_corrupt_members_are_skipped_counted_and_logged(tmp_path, caplog):
     assert SKIPPED.counts["CorruptMember"] >= 2
     assert SKIPPED.counts["tar_error"] >= 1
     assert "skipped sample" in caplog.text and "undecodable" in caplog.text
+    assert tuple(batches[-1]["data_skipped"]) == (-1, SKIPPED.total())  # the main process's running count
+
+    # with workers, each batch names its worker and that worker's count: the task sums the latest per worker
+    latest: dict[int, int] = {}
+    for b in _dm(tmp_path / "s", num_frames=(CLIP, CLIP), epoch_batches=12, num_workers=2).train_dataloader():
+        worker, count = (int(v) for v in b["data_skipped"])
+        assert count >= latest.get(worker, 0)
+        latest[worker] = count
+    assert sorted(latest) == [0, 1] and sum(latest.values()) >= 3
 
 
 def test_missing_or_empty_shard_dir_names_path_and_command(tmp_path):

@@ -143,6 +143,19 @@ def test_gta_sfm_skips_unreadable_file_and_offsets_principal_point(tmp_path):
     np.testing.assert_allclose(frame.K, exp.K + np.array([0, 0, -0.5, -0.5]))
 
 
+def test_listing_skips_reach_the_manifest_and_summary(tmp_path, capsys):
+    from data_prep.build import BuildOptions, build
+    from data_prep.cmd_build import print_summary
+
+    tree, reader = make("gta_sfm", tmp_path)
+    result = build(reader, tmp_path / "out", BuildOptions(height=16, width=32, progress=False))
+    bad = str(tree.root / "train" / "20190201_000000.hdf5")
+    listed = result.manifest["splits"]["train"]["skipped_inputs"]
+    assert [e["input"] for e in listed] == [bad] and "unreadable HDF5" in listed[0]["reason"]
+    print_summary(result, tmp_path / "out")
+    assert "skipped inputs while listing: 1" in capsys.readouterr().out
+
+
 def test_hypersim_skew_tilt_shift_and_fallback(tmp_path):
     tree, reader = make("hypersim", tmp_path)
     reader.sequences()

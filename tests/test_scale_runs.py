@@ -46,8 +46,6 @@ def _info(run_dir: Path) -> dict:
     return json.loads((run_dir / "run.json").read_text())
 
 
-@pytest.mark.xfail(reason="known bug: under CPU DDP the stage-1 quickstart keeps starting epochs without "
-                   "reaching max_steps (global step does not advance); open in the scale-out issue", strict=False)
 def test_ddp_two_cpu_processes(shards, tmp_path):
     run_dir = tmp_path / "ddp_run"
     proc = _run(_cmd(tmp_path, shards, 4, "trainer=ddp", "trainer.accelerator=cpu", "trainer.devices=2",

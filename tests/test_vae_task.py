@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import logging
 
 import pytest
 import torch
@@ -111,6 +112,18 @@ def test_non_finite_batches_are_skipped_counted_and_limited():
     assert task.skipped_batches == 1
     with pytest.raises(RuntimeError, match="max_skipped_batches=1"):
         task.training_step(bad, 1)
+
+
+def test_loader_skips_are_summed_over_workers_and_logged(caplog):
+    task = _task()
+    logged = {}
+    task.log = lambda name, value, **k: logged.__setitem__(name, value)
+    batch = compact_batch(B=1, T=1, H=16, W=32)
+    with caplog.at_level(logging.WARNING, logger="gcrafter.tasks.task_base"):
+        for skipped in [(0, 0), (1, 2), (0, 1), (1, 2)]:  # (worker id, that worker's running count)
+            task.on_train_batch_start({**batch, "data_skipped": skipped}, 0)
+    assert logged["train/data_skipped"] == 3.0
+    assert caplog.text.count("skipped 3 corrupt samples") == 1 and "skipped 2 corrupt" in caplog.text
 
 
 class _Logger:

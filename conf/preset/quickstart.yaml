@@ -8,3 +8,8 @@ defaults:
   - override /data: synthetic
   - override /trainer: quickstart
 preset_name: quickstart
+trainer:  # the quickstart's run length, whichever trainer= is chosen (e.g. trainer=ddp trainer.accelerator=cpu)
+  max_steps: ${stage.quickstart.max_steps}
+  val_check_interval: ${stage.quickstart.val_every}
+  limit_val_batches: 2
+  log_every_n_steps: 5

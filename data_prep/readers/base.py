@@ -8,6 +8,7 @@ cover-resize + centre crop, encoding, sharding, counting skipped frames.
 
 from __future__ import annotations
 
+import logging
 import re
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
@@ -16,6 +17,8 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["CorruptFrame", "LayoutError", "RawFrame", "Reader", "SequenceRef", "safe_name"]
+
+log = logging.getLogger(__name__)
 
 
 class LayoutError(FileNotFoundError):
@@ -78,6 +81,12 @@ class Reader(ABC):
         self.root = Path(root)
         self.split = split
         self.options = options
+        self.skipped: list[tuple[str, str]] = []  # (path or scene, reason) left out while listing sequences
+
+    def skip_input(self, what: str | Path, reason: str) -> None:
+        """Record (and log) an input left out while listing: it reaches the manifest's ``skipped_inputs``."""
+        log.warning("%s: skipping %s (%s)", self.name, what, reason)
+        self.skipped.append((str(what), reason))
 
     def require(self, *paths: Path) -> None:
         """Raise :class:`LayoutError` naming the layout and the first path in ``paths`` that is missing."""

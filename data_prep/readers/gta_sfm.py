@@ -12,7 +12,8 @@ Conversions:
   offset 0 keeps it as stored (MotionCrafter); -0.5 gives multi_view_stereonet's (W-1)/2.
 - Resolution (**uncertain**, 640x480 reported): read from the decoded image.
 - One video per HDF5 file, frames in index order; frame ids are the integer ``i`` of the keys.
-- Files that cannot be opened while listing are logged and recorded in ``self.skipped`` (path, reason).
+- Files that cannot be opened while listing are logged and recorded in ``self.skipped`` (path, reason), which
+  the build writes to the manifest (``splits.<split>.skipped_inputs``).
 """
 
 from __future__ import annotations
@@ -51,7 +52,6 @@ class GTASfMReader(Reader):
         self.min_depth = float(min_depth)
         self.max_depth = float(max_depth)
         self.principal_point_offset = float(principal_point_offset)
-        self.skipped: list[tuple[str, str]] = []
 
     def _files(self) -> list[Path]:
         d = self.root / self.split
@@ -69,8 +69,7 @@ class GTASfMReader(Reader):
                 with h5py.File(path, "r") as f:
                     keys = list(f.keys())
             except OSError as e:
-                log.warning("gta_sfm: skipping unreadable %s (%s)", path, e)
-                self.skipped.append((str(path), f"unreadable HDF5: {e}"))
+                self.skip_input(path, f"unreadable HDF5: {e}")
                 continue
             ids = sorted({int(m.group(2)) for k in keys if (m := _KEY.match(k)) and m.group(1) in ("image", "depth")})
             if ids:

@@ -116,7 +116,6 @@ class HypersimReader(Reader):
         self.use_split_csv = use_split_csv
         self.ray_pixel_offset = float(ray_pixel_offset)
         self.fallback_fov_deg = float(fallback_fov_deg)
-        self.skipped: list[tuple[str, str]] = []
 
     # ---- listing -------------------------------------------------------------------------------
     def _scenes(self) -> list[Path]:
@@ -185,8 +184,7 @@ class HypersimReader(Reader):
                 log.warning("hypersim: %s not in %s; using the standard 60-degree camera", scene.name, self.camera_csv)
             reason = self._camera_status(scene.name, row)
             if reason:
-                log.warning("hypersim: skipping scene %s: %s", scene.name, reason)
-                self.skipped.append((scene.name, reason))
+                self.skip_input(scene.name, reason)
                 continue
             cams = sorted(m.group(1) for p in (scene / "images").iterdir() if (m := _CAM.match(p.name)))
             for cam in cams:

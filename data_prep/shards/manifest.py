@@ -75,6 +75,7 @@ def write_manifest(
     shards: list[dict],
     skipped: dict[str, int],
     skipped_examples: dict[str, list[str]] | None = None,
+    skipped_inputs: list[dict] | None = None,
     video: bool,
     metric: bool,
     height: int,
@@ -92,6 +93,7 @@ def write_manifest(
         "totals": totals(mine),
         "skipped": {"total": sum(skipped.values()), "reasons": skipped},
         "skipped_examples": skipped_examples or {},
+        "skipped_inputs": list(skipped_inputs or []),  # [{"input": path or scene, "reason": ...}] left out by the reader
     }
     all_shards = sorted(other_shards + mine, key=lambda s: s["name"])
     reasons: dict[str, int] = {}

@@ -44,7 +44,7 @@ JPEG_QUALITY = 95
 PNG_COMPRESSION = 3
 META_KEYS = ("schema", "dataset", "sequence", "frame_ids", "height", "width", "K", "metric", "depth_range", "video")
 _KEY_RE = re.compile(r"^[A-Za-z0-9_\-/]+$")
-_CODE_STEPS = np.arange(-1, MAX_CODE, dtype=np.float32)  # q - 1 for q = 0..65535
+_BYTE_STEPS = np.arange(256, dtype=np.float64)  # one byte of a uint16 code
 
 
 class CorruptMember(ValueError):
@@ -103,11 +103,15 @@ def encode_depth(depth: np.ndarray, mask: np.ndarray, dmin: float, dmax: float) 
 
 
 def depth_lut(dmin: float, dmax: float) -> np.ndarray:
-    """Code -> depth table ``[65536]`` float32 (``lut[0] = 0``): decoding is ``lut[codes]``."""
-    ratio = _log_ratio(dmin, dmax)
-    lut = _CODE_STEPS * np.float32(ratio / (MAX_CODE - 1))  # q - 1 in float32 is exact
-    np.exp(lut, out=lut)  # float32 exp (SIMD): relative error ~1e-6, far below the code step
-    lut *= np.float32(dmin)
+    """Code -> depth table ``[65536]`` float32 (``lut[0] = 0``): decoding is ``lut[codes]``.
+
+    Built as an outer product ``dmin * exp(r * (q - 1)) = hi[q // 256] * lo[q % 256]`` of two 256-entry
+    float64 exponentials (``r`` the code step): 512 ``exp`` instead of 65536, relative error below 2e-7.
+    """
+    step = _log_ratio(dmin, dmax) / (MAX_CODE - 1)
+    hi = np.exp(step * (256.0 * _BYTE_STEPS - 1.0)) * dmin  # [256] float64: q // 256, with the "- 1" of q - 1
+    lo = np.exp(step * _BYTE_STEPS)  # [256] float64: q % 256
+    lut = np.multiply.outer(hi.astype(np.float32), lo.astype(np.float32)).reshape(MAX_CODE + 1)  # [65536]
     lut[0] = 0.0
     return lut
 

@@ -127,7 +127,8 @@ def _scratch(name: str, shape: tuple, dtype) -> np.ndarray:
 
 def _depth_into(codes: np.ndarray, lut: np.ndarray, out: torch.Tensor, scale: float | None) -> float:
     """Write ``lut[codes] / scale`` (float16) into ``out [T, h, w]``; ``scale=None`` uses the mean valid depth."""
-    depth = np.take(lut, codes, out=_scratch("depth", codes.shape, np.float32), mode="clip")  # [T, h, w], 0 = invalid
+    # [T, h, w], 0 = invalid; the table covers every uint16, so "wrap" never wraps (and is faster than "clip")
+    depth = np.take(lut, codes, out=_scratch("depth", codes.shape, np.float32), mode="wrap")
     if scale is None:
         count = int(np.count_nonzero(codes))
         scale = max(float(depth.sum()) / count, MIN_SCALE) if count else 1.0

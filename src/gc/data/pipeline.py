@@ -13,7 +13,9 @@ Training, per DataLoader worker (``rank`` and ``world_size`` are captured in the
    ``frames_per_clip`` single frames per clip and shuffles them. Only the chosen frames are decoded.
 
 Batches leave the workers as uint8 / float16 / bool / float32 tensors (see :mod:`gcrafter.data.targets`).
-A sample that fails to decode is skipped with a logged warning and counted in :data:`SKIPPED`.
+A sample that fails to decode is skipped with a logged warning and counted in :data:`SKIPPED` (one counter
+per process); every batch carries ``data_skipped = (worker id, that worker's count)`` so that the training
+task can log the sum over workers (``train/data_skipped``).
 """
 
 from __future__ import annotations
@@ -194,6 +196,9 @@ class _Filler:
         batch = buf.batch()
         if b < B:
             batch = {k: v[:b] for k, v in batch.items()}
+        info = get_worker_info()
+        # plain ints (no device copy): this worker's id and its running count of skipped samples
+        batch["data_skipped"] = (info.id if info is not None else -1, SKIPPED.total())
         return batch
 
 

@@ -1,7 +1,8 @@
 """Shared LightningModule plumbing: optimiser from ``_partial_`` factories, bad-batch guard, step logging.
 
 Subclasses implement ``trainable_parameters()`` and call :meth:`TrainTask.guard_loss` on their loss. Logged:
-``train/grad_norm`` (before clipping), ``train/lr``, ``train/frames_per_s``, ``train/skipped_batches``.
+``train/grad_norm`` (before clipping), ``train/lr``, ``train/frames_per_s``, ``train/skipped_batches`` and
+``train/data_skipped`` (corrupt samples the loader skipped, summed over this rank's DataLoader workers).
 """
 
 from __future__ import annotations
@@ -56,6 +57,7 @@ class TrainTask(L.LightningModule):
         self._step_started = 0.0
         self._step_frames = 0
         self._loss_skipped = False
+        self._data_skipped: dict[int, int] = {}  # DataLoader worker id -> its running count of skipped samples
 
     # -- optimisation -----------------------------------------------------------------------------------
 
@@ -124,6 +126,15 @@ class TrainTask(L.LightningModule):
         self._loss_skipped = False
         rgb = batch.get("rgb") if isinstance(batch, Mapping) else None
         self._step_frames = int(rgb.shape[0] * rgb.shape[1]) if rgb is not None else 0
+        skipped = batch.get("data_skipped") if isinstance(batch, Mapping) else None
+        if skipped is not None:
+            before = sum(self._data_skipped.values())
+            worker, count = (int(v) for v in skipped)
+            self._data_skipped[worker] = count
+            total = sum(self._data_skipped.values())
+            if total > before:
+                log.warning("the training loader has skipped %d corrupt samples so far (this rank's workers)", total)
+            self.log("train/data_skipped", float(total), on_step=True)
 
     def on_train_batch_end(self, outputs: Any, batch: Any, batch_idx: int) -> None:
         elapsed = time.perf_counter() - self._step_started
