@@ -25,3 +25,15 @@ monitor:
 visuals:  # TensorBoard RGB | GT disparity | predicted disparity | mask, and a point cloud (tasks with latest_visuals)
   _target_: gcrafter.tasks.visualize.PointMapVisualizer
   every_n_steps: ${trainer.val_check_interval}
+# Validation on a benchmark subset (a proxy at training resolution; official numbers: gcrafter-infer +
+# gcrafter-evaluate). Turn on: callbacks.benchmark_val.enabled=true paths.bench_dir=BENCH
+# [callbacks.benchmark_val.names=[sintel,kitti]] [callbacks.benchmark_val.size=null: keep the clips' size].
+benchmark_val:
+  _target_: gcrafter.tasks.benchmark_validation.BenchmarkValidation
+  enabled: false
+  root: ${paths.bench_dir}      # BENCH holding NAME/filename_list.txt (python -m data_prep benchmark NAME ...)
+  names: [sintel]
+  clips: 2                      # first N clips per benchmark
+  frames: 8                     # first T frames per clip
+  size: [320, 640]              # [H, W], multiples of 64: the training resolution (cover-resize + centre crop, K exact)
+  every_n_steps: ${trainer.val_check_interval}

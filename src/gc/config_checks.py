@@ -32,6 +32,29 @@ def _check_frames(cfg: DictConfig, key: str, stage: str) -> None:
         raise ConfigError(f"{key}: {stage} trains on clips of at most {limit} frames, got T_max={frames[1]}")
 
 
+def _check_benchmark_val(cfg: DictConfig, key: str = "callbacks.benchmark_val") -> None:
+    """When validation on a benchmark subset is on: BENCH exists, holds every NAME/filename_list.txt; size fits."""
+    node = OmegaConf.select(cfg, key)
+    if node is None or not node.get("enabled", False):
+        return
+    hint = "build it with `python -m data_prep benchmark NAME --root RAW --out BENCH` and pass paths.bench_dir=BENCH"
+    root = node.get("root")
+    if root is None or not Path(root).is_dir():
+        raise ConfigError(f"{key}.root={root} does not exist: expected a benchmark folder BENCH holding "
+                          f"NAME/filename_list.txt ({hint})")
+    names = node.get("names")
+    names = [names] if isinstance(names, str) else list(names or [])
+    if not names:
+        raise ConfigError(f"{key}.names is empty: list benchmark NAMEs, e.g. [sintel]")
+    for name in names:
+        listing = Path(root) / str(name) / "filename_list.txt"
+        if not listing.is_file():
+            raise ConfigError(f"{key}.names: benchmark {name!r} not found: expected {listing} ({hint})")
+    size = node.get("size")
+    if size is not None and (len(size) != 2 or any(int(s) <= 0 or int(s) % 64 for s in size)):
+        raise ConfigError(f"{key}.size must be null or [H, W], positive multiples of 64, got {list(size)}")
+
+
 def validate_config(cfg: DictConfig) -> None:
     """Raise :class:`ConfigError` for a config that cannot run (no experiment, bad ranges, missing paths)."""
     if cfg.get("model") is None or cfg.stage.get("name") in (None, "no_experiment"):
@@ -52,6 +75,7 @@ def validate_config(cfg: DictConfig) -> None:
                               "(svd.dir=PATH or GCRAFTER_SVD_DIR); use preset=quickstart for tiny random models")
         if not (Path(svd_dir) / "vae").is_dir():
             raise ConfigError(f"svd.dir={svd_dir}: expected a Stable Video Diffusion folder with vae/")
+    _check_benchmark_val(cfg)
     data_root = OmegaConf.select(cfg, "data.root")
     if data_root is not None and not OmegaConf.select(cfg, "data.build_synthetic", default=False):
         if not Path(data_root).is_dir():

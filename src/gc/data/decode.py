@@ -12,6 +12,8 @@ batch to the main process copies nothing) and filled clip by clip: no per-clip s
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import torch
 
@@ -118,21 +120,35 @@ _SCRATCH: dict[str, np.ndarray] = {}  # per-process reusable flat work arrays (n
 
 def _scratch(name: str, shape: tuple, dtype) -> np.ndarray:
     """A reusable ``shape`` view of one growing flat buffer per ``name`` (one buffer, whatever T is)."""
-    size = int(np.prod(shape))
+    size = math.prod(shape)
     flat = _SCRATCH.get(name)
     if flat is None or flat.dtype != np.dtype(dtype) or flat.size < size:
         flat = _SCRATCH[name] = np.empty(size, dtype)
     return flat[:size].reshape(shape)
 
 
-def _depth_into(codes: np.ndarray, lut: np.ndarray, out: torch.Tensor, scale: float | None) -> float:
-    """Write ``lut[codes] / scale`` (float16) into ``out [T, h, w]``; ``scale=None`` uses the mean valid depth."""
-    # [T, h, w], 0 = invalid; the table covers every uint16, so "wrap" never wraps (and is faster than "clip")
-    depth = np.take(lut, codes, out=_scratch("depth", codes.shape, np.float32), mode="wrap")
+def _depth_frames(sample: dict, kind: str, positions: list[int], lut: np.ndarray, H: int, W: int, idx,
+                  mask: np.ndarray) -> np.ndarray:
+    """Decode ``NNN.<kind>`` of ``positions`` frame by frame: float32 depth ``[T, h, w]`` (scratch, 0 = invalid)
+    through ``lut``, and ``mask [T, h, w]`` (code > 0) written in place."""
+    depth = _scratch(kind, mask.shape, np.float32)
+    for t, p in enumerate(positions):
+        codes = _codes(sample, member(p, kind), H, W, idx)  # [h, w] uint16
+        np.take(lut, codes, out=depth[t], mode="wrap")  # the table covers every uint16: "wrap" never wraps (fast)
+        np.greater(codes, 0, out=mask[t])
+    return depth
+
+
+def _normalise_into(depth: np.ndarray, mask: np.ndarray, dmax: float, out: torch.Tensor, scale: float | None) -> float:
+    """Write ``depth / scale`` (float16) into ``out [T, h, w]``; ``scale=None`` uses the mean valid depth.
+
+    ``dmax`` is the largest depth the codes can hold (``meta.depth_range[1]``): the float16 clamp is skipped
+    when even that fits.
+    """
     if scale is None:
-        count = int(np.count_nonzero(codes))
+        count = int(np.count_nonzero(mask))
         scale = max(float(depth.sum()) / count, MIN_SCALE) if count else 1.0
-    if codes.size and lut[codes.max()] > FLOAT16_MAX * scale:  # rare: keep float16 finite
+    if dmax > FLOAT16_MAX * scale:  # rare: keep float16 finite
         np.minimum(depth, FLOAT16_MAX * scale, out=depth)
     np.multiply(depth, np.float32(1.0 / scale), out=depth)  # numpy in place: one fast pass
     out.copy_(torch.from_numpy(depth))  # float32 -> float16 in one pass
@@ -153,21 +169,21 @@ def decode_into(sample: dict, positions: list[int], buf: BatchBuffer, b: int, zo
     if len(positions) != buf.T or min(positions) < 0 or max(positions) >= n:
         raise ValueError(f"{sample.get('__key__')}: positions {positions} do not fit T={buf.T} / {n} frames")
     rgb = buf.np["rgb"][b]  # [T, h, w, 3]
-    codes = _scratch("codes", (buf.T, oh, ow), np.uint16)
     for t, p in enumerate(positions):
         img = decode_rgb_jpeg(_member(sample, member(p, "rgb.jpg")))
         if img.shape[:2] != (H, W):
             raise CorruptMember(f"{sample.get('__key__')}: frame {p} RGB is {img.shape[:2]}, meta says {(H, W)}")
         rgb[t] = resample_rgb(img, crop)
-        codes[t] = _codes(sample, member(p, "depth.png"), H, W, idx)
-    scale = _depth_into(codes, _lut(sample, "depth", meta["depth_range"]), buf.t["depth"][b], None)
-    np.greater(codes, 0, out=buf.np["mask"][b])
+    dr = meta["depth_range"]
+    depth = _depth_frames(sample, "depth.png", positions, _lut(sample, "depth", dr), H, W, idx, buf.np["mask"][b])
+    scale = _normalise_into(depth, buf.np["mask"][b], float(dr[1]), buf.t["depth"][b], None)
     buf.np["K"][b] = crop_intrinsics_np(np.asarray([meta["K"][p] for p in positions], np.float64), crop)
     if buf.priors:
         prior = meta["prior"]
-        pcodes = np.stack([_codes(sample, member(p, "prior.png"), H, W, idx) for p in positions])  # [T, h, w]
-        _depth_into(pcodes, _lut(sample, "prior", prior["depth_range"]), buf.t["prior_depth"][b], scale)
-        np.greater(pcodes, 0, out=buf.np["prior_mask"][b])
+        pr = prior["depth_range"]
+        pdepth = _depth_frames(sample, "prior.png", positions, _lut(sample, "prior", pr), H, W, idx,
+                               buf.np["prior_mask"][b])
+        _normalise_into(pdepth, buf.np["prior_mask"][b], float(pr[1]), buf.t["prior_depth"][b], scale)
         buf.np["prior_nf"][b] = _zoom_nf(np.asarray([prior["nf"][p] for p in positions], np.float64), crop)
     buf.keys[b] = f"{meta['dataset']}/{meta['sequence']}/{clip_start(sample) + positions[0]:06d}"
 

@@ -69,19 +69,21 @@ def read_filename_list(gt_dir: str | Path) -> list[ClipEntry]:
     return entries
 
 
-def load_gt(path: str | Path) -> GTClip:
-    """Read one clip's HDF5; :class:`GTError` naming the file and key when it is missing or inconsistent."""
+def load_gt(path: str | Path, frames: int | None = None) -> GTClip:
+    """Read one clip's HDF5 (all frames, or the first ``frames``); :class:`GTError` naming the file and key when
+    it is missing or inconsistent."""
     path = Path(path)
     if not path.is_file():
         raise GTError(f"{path}: ground-truth file not found")
+    rows = slice(None) if frames is None else slice(0, int(frames))  # frames are chunked one by one: a cheap read
     try:
         with h5py.File(path, "r") as f:
             for key in ("point_map", "valid_mask"):
                 if key not in f:
                     raise GTError(f"{path}: no dataset {key!r} (has {sorted(f.keys())})")
-            pm = np.asarray(f["point_map"][:], dtype=np.float32)
-            vm = np.asarray(f["valid_mask"][:]).astype(bool)
-            disp = np.asarray(f["disparity"][:], dtype=np.float32) if "disparity" in f else None
+            pm = np.asarray(f["point_map"][rows], dtype=np.float32)
+            vm = np.asarray(f["valid_mask"][rows]).astype(bool)
+            disp = np.asarray(f["disparity"][rows], dtype=np.float32) if "disparity" in f else None
     except OSError as e:
         raise GTError(f"{path}: cannot read HDF5 ({e})") from e
     if pm.ndim != 4 or pm.shape[-1] != 3 or vm.shape != pm.shape[:-1]:

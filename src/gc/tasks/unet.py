@@ -195,6 +195,14 @@ class UNetTask(TrainTask):
             heads = torch.cat(self.pmap_vae.decode(z.float(), num_frames=T), dim=1).unflatten(0, (B, T))
         return heads_to_points(heads.float(), "decoupled", per_frame=True)
 
+    @torch.no_grad()
+    def predict_points(self, batch: dict, seed: int = 1000) -> tuple[torch.Tensor, torch.Tensor]:
+        """Sampled point maps of a compact batch (what validation scores): ``points [B, T, H, W, 3]`` and ``mask
+        [B, T, H, W]`` (bool); diffusion noise from a generator seeded with ``seed`` (the same every call)."""
+        _, inputs = self.encode(batch)
+        gen = torch.Generator(device=inputs.target.device).manual_seed(seed)
+        return self.decode(self.sample(inputs, generator=gen))
+
     # -- Lightning hooks --------------------------------------------------------------------------------
 
     def training_step(self, batch: dict, batch_idx: int):

@@ -174,9 +174,10 @@ class PointMapVAETask(TrainTask):
             raise KeyError("VAE batch: needs make_targets keys (pmap, points, mask, disp, vae_input) or depth/mask/K")
         return make_targets(batch, representation=self.representation)
 
-    def forward(self, targets: dict) -> dict[str, torch.Tensor]:
-        """Encode and decode one batch. Returns ``pred_pmap [B,T,C,H,W]``, ``pred_mask [B,T,H,W]`` (logit),
-        ``z [B*T, c, h, w]`` (unscaled latent) and, with L_identity, ``svd_decoded [B,T,3,H,W]``."""
+    def forward(self, targets: dict, identity: bool = True) -> dict[str, torch.Tensor]:
+        """Encode and decode one batch. Returns ``heads [B,T,C+1,H,W]``, ``pred_pmap [B,T,C,H,W]``,
+        ``pred_mask [B,T,H,W]`` (logit), ``z [B*T, c, h, w]`` (unscaled latent) and, with L_identity (and
+        ``identity``), ``svd_decoded [B,T,3,H,W]``."""
         disp = targets["disp"]  # [B, T, H, W]
         B, T = disp.shape[:2]
         disp3 = disp.flatten(0, 1)[:, None].expand(-1, 3, -1, -1).contiguous()  # [B*T, 3, H, W]
@@ -189,9 +190,16 @@ class PointMapVAETask(TrainTask):
             z = dist.sample() if self.latent == "sample" and self.training else dist.mode()  # [B*T, c, h, w]
         heads = torch.cat(self.pmap_vae.decode(z, num_frames=T), dim=1).unflatten(0, (B, T))  # [B, T, C+1, H, W]
         out = {"heads": heads, "pred_pmap": heads[:, :, :-1], "pred_mask": heads[:, :, -1], "z": z}
-        if self.use_identity:
+        if self.use_identity and identity:
             out["svd_decoded"] = self.svd_vae.decode(z, num_frames=T).sample.unflatten(0, (B, T))  # [B, T, 3, H, W]
         return out
+
+    @torch.no_grad()
+    def predict_points(self, batch: dict) -> tuple[torch.Tensor, torch.Tensor]:
+        """The VAE's reconstruction of a compact batch (what validation scores): ``points [B, T, H, W, 3]`` in the
+        batch's depth scale and the predicted ``mask [B, T, H, W]`` (bool). Call it in eval mode."""
+        out = self(self.targets(batch), identity=False)
+        return heads_to_points(out["heads"], self.representation)  # [B, T, H, W, 3], [B, T, H, W]
 
     def step(self, batch: dict, prefix: str) -> tuple[torch.Tensor, dict, dict]:
         targets = self.targets(batch)
