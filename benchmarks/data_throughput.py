@@ -3,14 +3,17 @@
     python benchmarks/data_throughput.py [--shards ROOT] [--batches 12] [--batch-size 8] [--frames 8]
 
 Frames/s of ``ShardDataModule``'s training loader (image mode and clip mode, 1 and 2 workers) next to the
-raw decode bound: decoding the same kind of frames (JPEG + 16-bit PNG with OpenCV, bytes already in
-memory, no pipeline) with the same number of processes. A second table compares CPU time in one process
-(the loader with ``num_workers=0`` vs plain decoding): the per-worker efficiency, robust to a shared machine.
+raw decode bound: decoding the same frames (every frame of the shard set; JPEG + 16-bit PNG with OpenCV,
+bytes already in memory, no pipeline) with the same number of processes. A second table compares CPU time
+in one process (the loader with ``num_workers=0`` vs plain decoding): the per-worker efficiency, robust to a
+shared machine. The wall-clock rows with workers also pay for handing batches to the main process
+(shared memory), which the bound does not.
 
 Two shard sets are measured: ``clean``, the procedural synthetic set (smooth images, ~90 KB a frame), and
 ``textured``, the same scenes with sensor-like noise (RGB sigma 4, depth 0.2 %), whose ~320 KB frames are
-closer to the real datasets' (decoding costs more per frame there, the loader's own work does not). Without ``--shards`` a synthetic shard set at
-320x640 is built in a temporary folder. Prints a table; the last line is one JSON object.
+closer to the real datasets' (decoding costs more per frame there, the loader's own work does not).
+Without ``--shards`` both sets are built at 320x640 in a temporary folder. Prints a table; the last line
+is one JSON object.
 """
 
 from __future__ import annotations
@@ -137,7 +140,7 @@ def main(argv: list[str] | None = None) -> int:
     rows, cpu_rows = [], []
     with tempfile.TemporaryDirectory() as tmp, mp.get_context("spawn").Pool(2) as pool:
         for name, root in make_sets(tmp, args.shards).items():
-            frames = frame_bytes(list_shards(root, "synthetic"), 96)
+            frames = frame_bytes(list_shards(root, "synthetic"), 10**6)  # every frame the loader draws from
             pool.map(_decode_all, [frames[:4], frames[4:8]])  # warm the pool
             best: dict = {}
 

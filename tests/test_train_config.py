@@ -47,6 +47,32 @@ def test_experiment_composes(experiment, preset, tmp_path):
         assert cfg.trainer.max_steps == cfg.stage.quickstart.max_steps
 
 
+@pytest.mark.parametrize(("trainer", "preset"), [*[(t, "quickstart") for t in ("default", "gpu", "ddp", "ddp_multinode",
+                                                                            "fsdp", "quickstart")],
+                                                 ("ddp", "full"), ("fsdp", "full")])
+def test_trainer_configs_switch_only_the_engine(trainer, preset, tmp_path):
+    """Every trainer= composes with every stage's config; the run length comes from the stage and the preset
+    whatever the trainer; strategies and plugins instantiate (Lightning's own classes)."""
+    from hydra.utils import instantiate
+    from lightning.pytorch.plugins.environments import SLURMEnvironment
+    from lightning.pytorch.strategies import DDPStrategy, FSDPStrategy
+
+    cfg = compose_train(["+experiment=unet_stage1", f"preset={preset}", f"trainer={trainer}", f"paths.root_dir={tmp_path}"])
+    length = cfg.stage.quickstart if preset == "quickstart" else cfg.stage
+    assert cfg.trainer.max_steps == length.max_steps
+    assert cfg.trainer.val_check_interval == length.val_every
+    strategy = cfg.trainer.strategy
+    if trainer in ("ddp", "ddp_multinode", "fsdp"):
+        built = instantiate(strategy)
+        assert isinstance(built, FSDPStrategy if trainer == "fsdp" else DDPStrategy)
+        assert cfg.trainer.precision == "bf16-mixed"
+    else:
+        assert strategy == "auto"
+    if trainer == "ddp_multinode":
+        (plugin,) = [instantiate(p) for p in cfg.trainer.plugins]
+        assert isinstance(plugin, SLURMEnvironment) and plugin.auto_requeue
+
+
 def test_no_experiment_is_a_clear_error(tmp_path):
     cfg = compose_train([f"paths.root_dir={tmp_path}"])
     with pytest.raises(ConfigError, match=r"\+experiment="):

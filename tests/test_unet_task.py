@@ -58,6 +58,29 @@ def test_fast_dev_run_and_export(tmp_path, variant):
     assert task2.unet.gradient_checkpointing is False  # only with model.gradient_checkpointing=true
 
 
+@pytest.mark.parametrize("variant", ["diff", "determ"])
+def test_bf16_mixed_precision_step(tmp_path, variant):
+    """The GPU configs' precision (bf16-mixed), run through CPU autocast: finite loss, float32 weights,
+    decoding outside autocast (validation metrics finite)."""
+    vae = write_vae_export(tmp_path / "vae")
+    task = _task(UNetStage1Task, vae, variant)
+    before = {k: v.clone() for k, v in task.unet.state_dict().items()}
+    losses = []
+
+    class _Keep(L.Callback):
+        def on_train_batch_end(self, trainer, module, outputs, batch, batch_idx):
+            losses.append(float(outputs["loss"]))
+
+    batches = [tiny_batch(B=2, T=2, seed=0)]
+    trainer = _trainer(tmp_path, fast_dev_run=True, precision="bf16-mixed", callbacks=[_Keep()])
+    trainer.fit(task, _loader(batches), _loader(batches))
+    assert len(losses) == 1 and torch.isfinite(torch.tensor(losses)).all()
+    assert all(p.dtype == torch.float32 for p in task.unet.parameters())
+    assert any(not torch.equal(v, task.unet.state_dict()[k]) for k, v in before.items())  # it trained
+    assert torch.isfinite(task.latest_visuals["pred_points"]).all()
+    assert all(torch.isfinite(torch.as_tensor(v)) for k, v in trainer.callback_metrics.items() if k.startswith("val/"))
+
+
 def test_stage2_updates_temporal_parameters_only(tmp_path):
     vae = write_vae_export(tmp_path / "vae")
     stage1 = _task(UNetStage1Task, vae)

@@ -84,6 +84,27 @@ def _zoom_nf(nf: np.ndarray, crop: CoverCrop) -> np.ndarray:
     return nf * np.array([sx, sy])
 
 
+_ALIGN = 64  # byte alignment of each tensor inside a batch's single storage
+
+
+def _carve(specs: dict[str, tuple[tuple, torch.dtype]], shared: bool) -> dict[str, torch.Tensor]:
+    """Tensors ``{name: empty(shape, dtype)}`` as views of ONE storage (shared memory when ``shared``):
+    one shared-memory segment per batch instead of one per tensor (each costs a segment, a copy and,
+    when sent to the main process, a file descriptor)."""
+    offsets, total = {}, 0
+    for name, (shape, dtype) in specs.items():
+        offsets[name] = total
+        nbytes = math.prod(shape) * torch.empty((), dtype=dtype).element_size()
+        total += nbytes + (-nbytes) % _ALIGN
+    storage = torch.UntypedStorage._new_shared(max(total, 1)) if shared else torch.UntypedStorage(max(total, 1))
+    flat = torch.empty(0, dtype=torch.uint8).set_(storage)  # [total] bytes
+    out = {}
+    for name, (shape, dtype) in specs.items():
+        nbytes = math.prod(shape) * torch.empty((), dtype=dtype).element_size()
+        out[name] = flat[offsets[name] : offsets[name] + nbytes].view(dtype).view(shape)
+    return out
+
+
 class BatchBuffer:
     """Preallocated tensors of one batch: ``B`` clips of ``T`` frames at ``h x w``.
 
@@ -92,16 +113,13 @@ class BatchBuffer:
     """
 
     def __init__(self, B: int, T: int, h: int, w: int, priors: bool = False, shared: bool = False) -> None:
-        def alloc(shape, dtype):
-            t = torch.empty(shape, dtype=dtype)
-            return t.share_memory_() if shared else t
-
-        self.B, self.T = B, T
-        self.t = {"rgb": alloc((B, T, h, w, 3), torch.uint8), "depth": alloc((B, T, h, w), torch.float16),
-                  "mask": alloc((B, T, h, w), torch.bool), "K": alloc((B, T, 4), torch.float32)}
+        specs = {"rgb": ((B, T, h, w, 3), torch.uint8), "depth": ((B, T, h, w), torch.float16),
+                 "mask": ((B, T, h, w), torch.bool), "K": ((B, T, 4), torch.float32)}
         if priors:
-            self.t.update(prior_depth=alloc((B, T, h, w), torch.float16), prior_mask=alloc((B, T, h, w), torch.bool),
-                          prior_nf=alloc((B, T, 2), torch.float32))
+            specs.update(prior_depth=((B, T, h, w), torch.float16), prior_mask=((B, T, h, w), torch.bool),
+                         prior_nf=((B, T, 2), torch.float32))
+        self.B, self.T = B, T
+        self.t = _carve(specs, shared)
         self.np = {k: v.numpy() for k, v in self.t.items()}
         self.keys: list[str] = [""] * B
         self.size = (h, w)
@@ -147,7 +165,7 @@ def _normalise_into(depth: np.ndarray, mask: np.ndarray, dmax: float, out: torch
     """
     if scale is None:
         count = int(np.count_nonzero(mask))
-        scale = max(float(depth.sum()) / count, MIN_SCALE) if count else 1.0
+        scale = max(float(torch.from_numpy(depth).sum()) / count, MIN_SCALE) if count else 1.0  # torch: 3x numpy
     if dmax > FLOAT16_MAX * scale:  # rare: keep float16 finite
         np.minimum(depth, FLOAT16_MAX * scale, out=depth)
     np.multiply(depth, np.float32(1.0 / scale), out=depth)  # numpy in place: one fast pass
