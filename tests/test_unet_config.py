@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
@@ -10,6 +11,7 @@ from hydra.core.global_hydra import GlobalHydra
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
+from gcrafter.cli.sweep_summary import main as sweep_summary
 from gcrafter.models.priors import MoGePrior, SyntheticPrior
 from tests.unet_fixtures import one_thread, write_vae_export
 
@@ -65,3 +67,26 @@ def test_quickstart_model_instantiates(tmp_path):
     task = instantiate(cfg.model, init_from=str(write_vae_export(tmp_path / "vae")))
     assert task.unet.config.in_channels == 12 and task.unet.config.cross_attention_dim == 32
     assert isinstance(task.prior, SyntheticPrior)
+
+
+def test_sweep_summary_table5_rows(tmp_path, capsys):
+    def run(path, stage, row, model, init_from=None):
+        path.mkdir(parents=True)
+        (path / "run.json").write_text(json.dumps({
+            "stage": stage, "status": "finished", "global_step": 4, "init_from": init_from,
+            "metrics": {"val/rel_p": 0.5, "val/delta_p": 0.2, "val/rel_d": 0.4, "val/delta_d": 0.3}}))
+        (path / "config.yaml").write_text(OmegaConf.to_yaml({"unet_ablation_name": row, "model": model}))
+
+    synthetic = {"_target_": "gcrafter.models.priors.get_prior", "name": "synthetic"}
+    run(tmp_path / "s1" / "r1", "unet_stage1", "r1_no_alignment", {"variant": "diff", "prior": synthetic,
+                                                                   "vae_from": "/vae_without_identity"})
+    run(tmp_path / "s1" / "r2", "unet_stage1", "r2_no_prior", {"variant": "determ", "prior": {"name": "none"},
+                                                               "vae_from": None})
+    run(tmp_path / "s2" / "r1", "unet_stage2", "r1_no_alignment", {"variant": "diff", "prior": synthetic,
+                                                                   "vae_from": None}, str(tmp_path / "s1" / "r1" / "export"))
+    assert sweep_summary([str(tmp_path / "s1"), str(tmp_path / "s2")]) == 0
+    out = capsys.readouterr().out
+    assert "| row | stage | variant | prior | latent alignment |" in out
+    assert "| r1_no_alignment | unet_stage1 | diff | synthetic | no | 50.00 | 20.0 | 40.00 | 30.0 | finished |" in out
+    assert "| r1_no_alignment | unet_stage2 | diff | synthetic | no |" in out  # inherited from its stage-1 run
+    assert "| r2_no_prior | unet_stage1 | determ | none | yes |" in out

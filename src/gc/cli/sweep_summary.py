@@ -4,8 +4,12 @@
 
 Each run directory (one with ``run.json``; see :mod:`gcrafter.runs`) gives one row: its stage, the ablation
 row name and switches from its resolved ``config.yaml``, its status and the final validation metrics from
-``run.json``. Writes ``summary.csv`` (raw values) and ``summary.md`` (percentages, as the paper's Table 4)
-into ``--out`` (default: the first directory) and prints the markdown.
+``run.json``. Writes ``summary.csv`` (raw values) and ``summary.md`` (percentages: VAE rows as the paper's
+Table 4, UNet rows as Table 5) into ``--out`` (default: the first directory) and prints the markdown.
+
+UNet rows: ``variant``, ``prior`` (the prior's name; ``synthetic`` is simulated) and ``latent alignment``
+(``no`` when the point-map VAE came from ``model.vae_from``, the VAE trained without L_identity; a stage-2
+run inherits it from the stage-1 run it was initialised from).
 """
 
 from __future__ import annotations
@@ -23,13 +27,40 @@ __all__ = ["collect_runs", "main", "to_markdown"]
 
 METRICS = ("rel_p", "delta_p", "rel_d", "delta_d")
 SWITCHES = ("representation", "use_ms", "temporal", "latent_alignment")
-COLUMNS = ("run", "stage", "row", *SWITCHES, "status", "global_step", *METRICS)
+UNET_SWITCHES = ("variant", "prior")
+COLUMNS = ("run", "stage", "row", *SWITCHES, *UNET_SWITCHES, "status", "global_step", *METRICS)
 
 
 def _run_dirs(root: Path) -> list[Path]:
     if (root / "run.json").is_file():
         return [root]
     return sorted(p.parent for p in root.glob("*/run.json"))
+
+
+def _config(run: Path) -> dict:
+    path = run / "config.yaml"
+    return (yaml.safe_load(path.read_text()) or {}) if path.is_file() else {}
+
+
+def _prior_name(model: dict) -> str:
+    prior = model.get("prior")
+    if isinstance(prior, dict):
+        return str(prior.get("name") or prior.get("_target_", ""))
+    return "none" if prior is None and "prior" in model else str(prior or "")
+
+
+def _unet_alignment(model: dict, info: dict, depth: int = 0) -> bool | str:
+    """False when this run's (or, for stage 2, its stage-1 predecessor's) VAE came from ``model.vae_from``."""
+    if model.get("vae_from"):
+        return False
+    init = info.get("init_from")
+    if depth < 3 and init:  # a run dir or its export/: the predecessor's own config says
+        for parent in (Path(init), Path(init).parent):
+            if (parent / "run.json").is_file() and str(json.loads((parent / "run.json").read_text()).get(
+                    "stage", "")).startswith("unet"):
+                return _unet_alignment(_config(parent).get("model") or {}, json.loads((parent / "run.json").read_text()),
+                                       depth + 1)
+    return True
 
 
 def collect_runs(dirs: list[Path]) -> list[dict]:
@@ -45,19 +76,23 @@ def collect_runs(dirs: list[Path]) -> list[dict]:
             except (OSError, json.JSONDecodeError) as err:
                 print(f"sweep_summary: skipping {run}: unreadable run.json ({err})", file=sys.stderr)
                 continue
-            cfg_path = run / "config.yaml"
-            cfg = yaml.safe_load(cfg_path.read_text()) if cfg_path.is_file() else {}
-            model = (cfg or {}).get("model") or {}
+            cfg = _config(run)
+            model = cfg.get("model") or {}
             metrics = info.get("metrics") or {}
+            stage = str(info.get("stage", ""))
             row = {
                 "run": str(run),
-                "stage": info.get("stage", ""),
-                "row": (cfg or {}).get("vae_ablation_name") or run.name,
+                "stage": stage,
+                "row": cfg.get("vae_ablation_name") or cfg.get("unet_ablation_name") or run.name,
                 **{k: model.get(k, "") for k in SWITCHES},
+                **{k: "" for k in UNET_SWITCHES},
                 "status": info.get("status", ""),
                 "global_step": info.get("global_step", ""),
                 **{k: metrics.get(f"val/{k}", "") for k in METRICS},
             }
+            if stage.startswith("unet"):
+                row.update(variant=model.get("variant", ""), prior=_prior_name(model),
+                           latent_alignment=_unet_alignment(model, info))
             rows.append(row)
     return sorted(rows, key=lambda r: (str(r["row"]), str(r["stage"])))
 
@@ -72,17 +107,31 @@ def _mark(value) -> str:
     return "yes" if value is True else "no" if value is False else str(value)
 
 
+def _metric_cells(r: dict) -> str:
+    return f"{_pct(r['rel_p'], 2)} | {_pct(r['delta_p'], 1)} | {_pct(r['rel_d'], 2)} | {_pct(r['delta_d'], 1)}"
+
+
+def _table(head: str, lines: list[str]) -> list[str]:
+    return [head, "|" + "---|" * (head.count("|") - 1), *lines]
+
+
 def to_markdown(rows: list[dict]) -> str:
-    """Table 4 layout: switches, then Rel^p, delta^p, Rel^d, delta^d in percent."""
-    head = "| row | stage | representation | L_ms | temporal | latent alignment | Rel^p | δ^p | Rel^d | δ^d | status |"
-    lines = [head, "|" + "---|" * (head.count("|") - 1)]
-    for r in rows:
-        lines.append(
+    """VAE rows in the Table 4 layout (switches), UNet rows in the Table 5 layout (variant, prior, latent
+    alignment); then Rel^p, delta^p, Rel^d, delta^d in percent. One table per kind present."""
+    vae = [r for r in rows if not str(r["stage"]).startswith("unet")]
+    unet = [r for r in rows if str(r["stage"]).startswith("unet")]
+    out: list[str] = []
+    if vae:
+        out += _table("| row | stage | representation | L_ms | temporal | latent alignment | Rel^p | δ^p | Rel^d | δ^d | status |", [
             f"| {r['row']} | {r['stage']} | {r['representation']} | {_mark(r['use_ms'])} | {_mark(r['temporal'])} | "
-            f"{_mark(r['latent_alignment'])} | {_pct(r['rel_p'], 2)} | {_pct(r['delta_p'], 1)} | "
-            f"{_pct(r['rel_d'], 2)} | {_pct(r['delta_d'], 1)} | {r['status']} |"
-        )
-    return "\n".join(lines) + "\n"
+            f"{_mark(r['latent_alignment'])} | {_metric_cells(r)} | {r['status']} |" for r in vae])
+    if unet:
+        if out:
+            out.append("")
+        out += _table("| row | stage | variant | prior | latent alignment | Rel^p | δ^p | Rel^d | δ^d | status |", [
+            f"| {r['row']} | {r['stage']} | {r['variant']} | {r['prior']} | {_mark(r['latent_alignment'])} | "
+            f"{_metric_cells(r)} | {r['status']} |" for r in unet])
+    return "\n".join(out) + "\n"
 
 
 def main(argv: list[str] | None = None) -> int:
