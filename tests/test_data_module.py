@@ -278,3 +278,23 @@ def test_bad_arguments_name_the_key(shards):
         _dm(shards, datasets={"fake": 0})
     with pytest.raises(ValueError, match="random_resize"):
         _dm(shards, random_resize=(0.5, 1.0)).train_dataloader()
+
+
+def test_retain_freed_memory_is_applied_once_where_glibc_allows():
+    import ctypes.util
+    import platform
+
+    from gcrafter.data.malloc_tuning import retain_freed_memory
+
+    applied = retain_freed_memory()
+    if platform.system() == "Linux" and ctypes.util.find_library("c") and platform.libc_ver()[0] == "glibc":
+        assert applied is True
+    assert retain_freed_memory() is applied  # idempotent
+
+
+def test_retain_memory_switch_reaches_the_stream(tmp_path):
+    opts = BuildOptions(clip_len=CLIP, height=16, width=32, shard_frames=8, progress=False)
+    build_fake(tmp_path, out=tmp_path / "s", opts=opts, n_seq=2, n_frames=8)
+    dm = _dm(tmp_path / "s", retain_memory=False)
+    assert dm.train_stream().retain_memory is False
+    assert _dm(tmp_path / "s").train_stream().retain_memory is True

@@ -94,6 +94,8 @@ class ShardDataModule(L.LightningDataModule):
         priors: ``auto`` | ``require`` | ``ignore`` (prior members ``NNN.prior.png``).
         build_synthetic: build ``<root>/synthetic`` on first use (quickstart); synthetic: its size
             (``sequences``, ``frames``, ``val_sequences``, ``seed``, ``height``, ``width``).
+        retain_memory: glibc malloc tuning in the processes that assemble training batches (large batch
+            buffers reuse freed memory instead of fresh pages; :mod:`gcrafter.data.malloc_tuning`).
     """
 
     def __init__(
@@ -123,6 +125,7 @@ class ShardDataModule(L.LightningDataModule):
         persistent_workers: bool = True,
         prefetch_factor: int = 2,
         pin_memory: bool | None = None,
+        retain_memory: bool = True,
     ) -> None:
         super().__init__()
         self.root = str(root)
@@ -152,6 +155,7 @@ class ShardDataModule(L.LightningDataModule):
         self.build_synthetic, self.synthetic = bool(build_synthetic), dict(synthetic or {})
         self.persistent_workers, self.prefetch_factor = bool(persistent_workers), int(prefetch_factor)
         self.pin_memory = torch.cuda.is_available() if pin_memory is None else bool(pin_memory)
+        self.retain_memory = bool(retain_memory)
         self.train_sources: list[Source] | None = None
         self.val_sources: list[Source] | None = None
 
@@ -207,6 +211,7 @@ class ShardDataModule(L.LightningDataModule):
             self.train_sources, mode=self.mode, num_frames=self.num_frames, batch_size=self.batch_size,
             frames_per_clip=self.frames_per_clip, out_size=self.resolution, zoom_range=self.random_resize,
             shuffle_buffer=self.shuffle_buffer, seed=self.seed, rank=rank, world_size=world, priors=self.priors,
+            retain_memory=self.retain_memory,
         )
 
     def train_dataloader(self):

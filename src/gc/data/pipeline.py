@@ -29,6 +29,7 @@ import webdataset as wds
 from torch.utils.data import IterableDataset, get_worker_info
 
 from .decode import BatchBuffer, decode_into, has_priors, sample_meta
+from .malloc_tuning import retain_freed_memory
 from .tario import tar_samples
 
 __all__ = ["SKIPPED", "SkipCounter", "Source", "TrainStream", "ValStream", "split_urls"]
@@ -208,7 +209,8 @@ class TrainStream(IterableDataset):
     ``mode``: ``"image"`` (batches ``[B, 1, ...]``) or ``"clip"`` (``[B, T, ...]``, ``T`` uniform in
     ``num_frames`` per batch). ``zoom_range``: random-resize factors (``(1, 1)`` = off). ``priors``:
     ``"auto"`` (decode when every clip of a batch has them), ``"require"`` (skip clips without) or
-    ``"ignore"``.
+    ``"ignore"``. ``retain_memory``: :func:`gcrafter.data.malloc_tuning.retain_freed_memory` in the process
+    that iterates the stream.
     """
 
     def __init__(
@@ -225,6 +227,7 @@ class TrainStream(IterableDataset):
         rank: int = 0,
         world_size: int = 1,
         priors: str = "auto",
+        retain_memory: bool = True,
     ) -> None:
         super().__init__()
         if mode not in ("image", "clip"):
@@ -243,6 +246,7 @@ class TrainStream(IterableDataset):
         self.batch_size, self.frames_per_clip = int(batch_size), max(1, int(frames_per_clip))
         self.out_size, self.zoom_range, self.shuffle_buffer = out_size, (z0, z1), max(1, int(shuffle_buffer))
         self.seed, self.rank, self.world_size, self.priors = int(seed), int(rank), int(world_size), priors
+        self.retain_memory = bool(retain_memory)
         self.epoch = 0  # advanced by the loader in the main process (non-persistent workers)
         self._iters = 0  # advanced in the worker's copy (persistent workers)
 
@@ -260,6 +264,8 @@ class TrainStream(IterableDataset):
 
     def __iter__(self):
         worker, num_workers = self._worker()
+        if self.retain_memory:
+            retain_freed_memory()  # this process assembles batches (a worker, or the main one with no workers)
         self._iters += 1
         base = [self.seed, self.rank, worker, self.epoch, self._iters]
         rng = random.Random(wds.utils.make_seed(*base))
