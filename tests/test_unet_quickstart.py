@@ -38,3 +38,14 @@ def test_unet_stages_through_train_py(tmp_path):
     assert unet.config.in_channels == 12
     for key in ("val/rel_p", "val/delta_p", "val/rel_d", "val/delta_d"):
         assert key in info["metrics"], key
+
+    # the deterministic variant, both stages, from the command line (stage 2 again finds its stage 1)
+    determ = ["model.variant=determ", *short]
+    _train(tmp_path, "+experiment=unet_stage1", f"init_from={vae}", *determ)
+    _train(tmp_path, "+experiment=unet_stage2", *determ)
+    runs = sorted((tmp_path / "outputs" / "unet_stage2").iterdir())
+    info = json.loads((runs[-1] / "run.json").read_text())
+    assert info["status"] == "finished" and "unet_stage1" in info["init_from"]
+    unet = UNetSpatioTemporalConditionModelVid2vid.from_pretrained(runs[-1] / "export" / "unet_determ")
+    assert unet.config.in_channels == 8
+    assert all(key in info["metrics"] for key in ("val/rel_p", "val/delta_p", "val/rel_d", "val/delta_d"))

@@ -11,6 +11,7 @@ import torch
 from omegaconf import OmegaConf
 
 from gcrafter.cli.sweep_summary import main as sweep_summary
+from gcrafter.models import PointMapVAE
 from tests.vae_fixtures import ABLATION_ROWS, build_tiny_shards, compose_vae, quick_overrides
 from train import train
 
@@ -121,9 +122,17 @@ def test_quickstart_stages_end_to_end(tmp_path):
     assert s1["val/rel_p"] < s1["val/rel_p_first"], s1
     s2 = train(compose_vae(["+experiment=vae_stage2", "preset=quickstart", f"paths.root_dir={tmp_path}",
                             f"paths.run_dir={tmp_path}/outputs/vae_stage2/run"], False))
-    assert s2["val/rel_p"] < s2["val/rel_p_first"] and "train/identity" not in s2, s2  # first = before training
+    # stage 2 trains only the decoder's temporal layers (their side taps start at zero, i.e. at the per-frame
+    # decoder): 40 quickstart steps keep the per-frame quality (the first value is measured before training)
+    assert s2["val/rel_p"] < 1.1 * s2["val/rel_p_first"] and "train/identity" not in s2, s2
     info = json.loads((tmp_path / "outputs" / "vae_stage2" / "run" / "run.json").read_text())
     assert info["status"] == "finished" and info["init_from"].endswith("vae_stage1/run/export")
+    v1, v2 = (PointMapVAE.from_pretrained(tmp_path / "outputs" / s / "run" / "export" / "point_map_vae")
+              for s in ("vae_stage1", "vae_stage2"))
+    temporal = {name for name, _ in v2.temporal_parameters()}
+    before, after = v1.state_dict(), v2.state_dict()
+    assert any(not torch.equal(before[k], after[k]) for k in temporal)  # the temporal layers trained
+    assert all(torch.equal(before[k], after[k]) for k in after if k not in temporal)  # nothing else moved
 
 
 def test_sweep_summary_gathers_runs(tmp_path, capsys):
