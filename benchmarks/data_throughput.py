@@ -35,6 +35,7 @@ from data_prep.readers.base import RawFrame
 from data_prep.synthetic import SyntheticReader
 from gcrafter.data.codec import member
 from gcrafter.data.datamodule import ShardDataModule
+from gcrafter.data.decode import BatchBuffer
 from gcrafter.data.shards import ensure_synthetic_shards, list_shards
 from gcrafter.data.tario import iter_tar_members
 
@@ -125,6 +126,22 @@ def loader_fps(root: str, mode: str, workers: int, batches: int, batch_size: int
     return n / (time.perf_counter() - t), n / (time.process_time() - c)
 
 
+def handoff_ms_per_frame(batch_size: int, h: int = 320, w: int = 640, repeats: int = 10) -> dict[str, float]:
+    """CPU ms per frame of allocating and writing one batch buffer: in shared memory (what a worker hands
+    to the main process) vs private memory (no workers). The difference is the handoff's own cost."""
+    out = {}
+    for kind, shared in (("shared", True), ("private", False)):
+        best = float("inf")
+        for _ in range(repeats):
+            c = time.process_time()
+            buf = BatchBuffer(batch_size, 1, h, w, shared=shared)
+            for t in buf.t.values():
+                t.view(-1).view(torch.uint8).fill_(1) if t.dtype != torch.bool else t.fill_(True)
+            best = min(best, time.process_time() - c)
+        out[kind] = 1e3 * best / batch_size
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--shards", type=Path, default=None,
@@ -170,6 +187,11 @@ def main(argv: list[str] | None = None) -> int:
           "   (one process, CPU time: per-worker efficiency)")
     for name, kb, mode, cpu, ref in cpu_rows:
         print(f"{name:<9} {kb:>8.0f} {mode:<6} {cpu:>16.1f} {ref:>16.1f} {cpu / ref:>6.2f}")
+    handoff = handoff_ms_per_frame(args.batch_size)
+    print(f"batch buffer, ms/frame of CPU: shared memory {handoff['shared']:.2f}, private {handoff['private']:.2f} "
+          f"(a worker's handoff costs {handoff['shared'] - handoff['private']:.2f} ms/frame more)")
+    figures["handoff_shared_ms_per_frame"] = round(handoff["shared"], 3)
+    figures["handoff_private_ms_per_frame"] = round(handoff["private"], 3)
     print(json.dumps(figures))
     return 0
 
