@@ -404,7 +404,7 @@ def build(reader: Reader, out_root: str | Path, opts: BuildOptions) -> BuildResu
             examples.setdefault(reason, []).extend(ex)
     examples = {k: v[:MAX_EXAMPLES] for k, v in sorted(examples.items())}
     records = [r.record for r in ordered if r.record is not None]
-    skipped_inputs = [{"input": what, "reason": why} for what, why in getattr(reader, "skipped", [])]
+    skipped_inputs = [{"input": what, "reason": why} for what, why in reader.skipped]
     old = read_manifest(dataset_dir)
     if old is not None and old.get("dataset") not in (None, reader.name):
         raise ValueError(f"{dataset_dir / 'manifest.json'} belongs to dataset {old.get('dataset')!r}, not {reader.name!r}")

@@ -33,26 +33,22 @@ def _check_frames(cfg: DictConfig, key: str, stage: str) -> None:
 
 
 def _check_benchmark_val(cfg: DictConfig, key: str = "callbacks.benchmark_val") -> None:
-    """When validation on a benchmark subset is on: BENCH exists, holds every NAME/filename_list.txt; size fits."""
+    """When validation on a benchmark subset is on: the callback's own checks (NAMEs, size, BENCH holding every
+    NAME/filename_list.txt), raised as :class:`ConfigError`."""
     node = OmegaConf.select(cfg, key)
     if node is None or not node.get("enabled", False):
         return
-    hint = "build it with `python -m data_prep benchmark NAME --root RAW --out BENCH` and pass paths.bench_dir=BENCH"
-    root = node.get("root")
-    if root is None or not Path(root).is_dir():
-        raise ConfigError(f"{key}.root={root} does not exist: expected a benchmark folder BENCH holding "
-                          f"NAME/filename_list.txt ({hint})")
-    names = node.get("names")
-    names = [names] if isinstance(names, str) else list(names or [])
-    if not names:
-        raise ConfigError(f"{key}.names is empty: list benchmark NAMEs, e.g. [sintel]")
-    for name in names:
-        listing = Path(root) / str(name) / "filename_list.txt"
-        if not listing.is_file():
-            raise ConfigError(f"{key}.names: benchmark {name!r} not found: expected {listing} ({hint})")
-    size = node.get("size")
-    if size is not None and (len(size) != 2 or any(int(s) <= 0 or int(s) % 64 for s in size)):
-        raise ConfigError(f"{key}.size must be null or [H, W], positive multiples of 64, got {list(size)}")
+    from gcrafter.tasks.benchmark_clips import (  # torch, h5py: lazily
+        check_benchmark_root,
+        check_names,
+        check_size,
+    )
+
+    try:
+        check_benchmark_root(node.get("root"), check_names(node.get("names")))
+        check_size(node.get("size"))
+    except (ValueError, FileNotFoundError) as err:
+        raise ConfigError(str(err)) from err
 
 
 def validate_config(cfg: DictConfig) -> None:

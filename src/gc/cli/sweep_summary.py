@@ -49,17 +49,24 @@ def _prior_name(model: dict) -> str:
     return "none" if prior is None and "prior" in model else str(prior or "")
 
 
-def _unet_alignment(model: dict, info: dict, depth: int = 0) -> bool | str:
+def _read_info(run: Path) -> dict | None:
+    """``run.json`` of a run directory, or None when there is none (or it is unreadable)."""
+    try:
+        return json.loads((run / "run.json").read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
+def _unet_alignment(model: dict, info: dict, depth: int = 0) -> bool:
     """False when this run's (or, for stage 2, its stage-1 predecessor's) VAE came from ``model.vae_from``."""
     if model.get("vae_from"):
         return False
     init = info.get("init_from")
     if depth < 3 and init:  # a run dir or its export/: the predecessor's own config says
         for parent in (Path(init), Path(init).parent):
-            if (parent / "run.json").is_file() and str(json.loads((parent / "run.json").read_text()).get(
-                    "stage", "")).startswith("unet"):
-                return _unet_alignment(_config(parent).get("model") or {}, json.loads((parent / "run.json").read_text()),
-                                       depth + 1)
+            parent_info = _read_info(parent)
+            if parent_info is not None and str(parent_info.get("stage", "")).startswith("unet"):
+                return _unet_alignment(_config(parent).get("model") or {}, parent_info, depth + 1)
     return True
 
 

@@ -175,7 +175,8 @@ class _Filler:
         ones (``None``: the batch shrinks instead; ``None`` is returned if nothing decodes)."""
         B = len(jobs)
         priors = self.wants_priors(jobs)
-        buf = BatchBuffer(B, T, *self.size(jobs[0]), priors=priors, shared=get_worker_info() is not None)
+        worker = get_worker_info()
+        buf = BatchBuffer(B, T, *self.size(jobs[0]), priors=priors, shared=worker is not None)
         b, queue = 0, list(reversed(jobs))
         while b < B:
             if not queue and next_job is None:
@@ -197,9 +198,8 @@ class _Filler:
         batch = buf.batch()
         if b < B:
             batch = {k: v[:b] for k, v in batch.items()}
-        info = get_worker_info()
         # plain ints (no device copy): this worker's id and its running count of skipped samples
-        batch["data_skipped"] = (info.id if info is not None else -1, SKIPPED.total())
+        batch["data_skipped"] = (worker.id if worker is not None else -1, SKIPPED.total())
         return batch
 
 

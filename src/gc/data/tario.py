@@ -115,10 +115,7 @@ def _lazy_members(stream, size_limit: int) -> Iterator[tuple[str, bytes | LazyMe
         if header[257:262] != b"ustar":  # the full checksum costs 6 us a header in Python: check the magic
             raise TarFormatError(f"no ustar header at offset {pos}; the shard is corrupt or misaligned")
         try:
-            try:
-                size = int(header[124:135], 8)  # the usual 11 octal digits + NUL, in one call
-            except ValueError:
-                size = _octal(header[124:136])  # NUL-terminated earlier, or GNU base-256
+            size = _octal(header[124:136])
         except ValueError:
             raise TarFormatError(f"bad size field in the tar header at offset {pos}; the shard is corrupt") from None
         padded = size + (-size) % _BLOCK

@@ -27,7 +27,7 @@ import torch
 from gcrafter.data.resample import crop_intrinsics_np, nearest_indices, resample_rgb, zoom_crop
 from gcrafter.eval.gt import ClipEntry, GTClip, load_gt, read_filename_list
 from gcrafter.eval.protocol import MAX_DEPTH
-from gcrafter.geometry import CoverCrop
+from gcrafter.geometry import CoverCrop, clip_scale
 from gcrafter.pipeline.sources import VideoFileSource
 from gcrafter.poses.intrinsics import estimate_intrinsics
 
@@ -144,7 +144,7 @@ def load_clip(gt_dir: str | Path, entry: ClipEntry, name: str, frames: int, size
     valid = gt.valid_mask[:, rows[:, None], cols[None, :]] & torch.isfinite(points).all(-1) & (z > 0)  # [T, h, w]
     if not bool(valid.any()):
         raise ValueError(f"{gt_dir / entry.data}: no valid ground-truth pixel in the first {T} frames")
-    depth = torch.where(valid, z / z[valid].mean(), torch.zeros_like(z)).half()  # [T, h, w], mean valid z = 1
+    depth = torch.where(valid, z / clip_scale(z, valid), torch.zeros_like(z)).half()  # [T, h, w], mean valid z = 1
     rgb_out = np.stack([resample_rgb(frame, crop) for frame in rgb])  # [T, h, w, 3]
     key = f"{name}/{entry.video.removesuffix('.mp4').removesuffix('_rgb')}"
     batch = {

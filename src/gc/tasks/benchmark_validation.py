@@ -22,6 +22,7 @@ from pathlib import Path
 
 import lightning as L
 import torch
+from lightning.pytorch.utilities import move_data_to_device
 
 from gcrafter.eval.predictions import Prediction
 from gcrafter.eval.protocol import POINT_KEYS, ProtocolConfig, evaluate_clip
@@ -35,7 +36,7 @@ from .benchmark_clips import (
     check_size,
     load_benchmark,
 )
-from .visualize import visual_grid
+from .visualize import tensorboard_writer, visual_grid
 
 __all__ = ["BenchmarkValidation"]
 
@@ -47,10 +48,6 @@ def _positive(value, key: str) -> int:
     if not isinstance(value, int) or isinstance(value, bool) or value < 1:
         raise BenchmarkConfigError(f"{CONFIG_KEY}.{key} must be a positive integer, got {value!r}")
     return value
-
-
-def _to_device(batch: dict, device: torch.device) -> dict:
-    return {k: v.to(device) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
 
 
 def _mean(values: list[float]) -> float:
@@ -138,7 +135,7 @@ class BenchmarkValidation(L.Callback):
         pl_module.eval()
         try:
             with torch.no_grad(), trainer.precision_plugin.forward_context():
-                points, mask = pl_module.predict_points(_to_device(clip.batch, pl_module.device))
+                points, mask = pl_module.predict_points(move_data_to_device(clip.batch, pl_module.device))
         finally:
             pl_module.train(was_training)
         want = (1, *clip.gt.valid_mask.shape)
@@ -178,7 +175,8 @@ class BenchmarkValidation(L.Callback):
         return results
 
     def _log_images(self, trainer: L.Trainer, grids: dict[str, torch.Tensor], step: int) -> None:
-        writers = [lg.experiment for lg in trainer.loggers if hasattr(getattr(lg, "experiment", None), "add_image")]
-        for writer in writers[:1]:
-            for name, grid in grids.items():
-                writer.add_image(f"{TAG}/{name}/grid", grid, global_step=step)
+        writer = tensorboard_writer(trainer)
+        if writer is None:
+            return
+        for name, grid in grids.items():
+            writer.add_image(f"{TAG}/{name}/grid", grid, global_step=step)

@@ -18,9 +18,18 @@ import logging
 import lightning as L
 import torch
 
-__all__ = ["PointMapVisualizer", "disparity_image", "first_clip_visuals", "visual_grid"]
+__all__ = ["PointMapVisualizer", "disparity_image", "first_clip_visuals", "tensorboard_writer", "visual_grid"]
 
 log = logging.getLogger(__name__)
+
+
+def tensorboard_writer(trainer: L.Trainer):
+    """The ``SummaryWriter`` of the trainer's first TensorBoard logger, or None."""
+    for logger in trainer.loggers:
+        experiment = getattr(logger, "experiment", None)
+        if hasattr(experiment, "add_image") and hasattr(experiment, "add_mesh"):
+            return experiment
+    return None
 
 
 def first_clip_visuals(targets: dict, points: torch.Tensor, pred_mask: torch.Tensor) -> dict[str, torch.Tensor]:
@@ -81,10 +90,9 @@ class PointMapVisualizer(L.Callback):
         self._warned = False
 
     def _writer(self, trainer: L.Trainer):
-        for logger in trainer.loggers:
-            experiment = getattr(logger, "experiment", None)
-            if hasattr(experiment, "add_image") and hasattr(experiment, "add_mesh"):
-                return experiment
+        writer = tensorboard_writer(trainer)
+        if writer is not None:
+            return writer
         if not self._warned:
             log.warning("PointMapVisualizer: no TensorBoard logger; visuals are not logged")
             self._warned = True
