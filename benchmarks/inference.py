@@ -24,23 +24,19 @@ from pathlib import Path
 
 import torch
 from diffusers import AutoencoderKLTemporalDecoder, EulerDiscreteScheduler
-from transformers import CLIPVisionConfig, CLIPVisionModelWithProjection
 
+from gcrafter.cli.infer import DTYPES
 from gcrafter.models import PointMapVAE
 from gcrafter.models.conditioning import ClipFrameEncoder
 from gcrafter.models.priors import get_prior
+from gcrafter.models.svd_vae import SVD_XT_VAE_CONFIG
 from gcrafter.models.unet import UNetSpatioTemporalConditionModelVid2vid
 from gcrafter.pipeline import GeometryCrafterPipeline, InferenceOptions, TensorSource
 from gcrafter.pipeline.components import UNET_IN_CHANNELS, Components, load_components
 from gcrafter.pipeline.profiling import STAGES
 from gcrafter.pipeline.tiny import SVD_XT_SCHEDULER_CONFIG, write_tiny_components
 
-# stabilityai/stable-video-diffusion-img2vid-xt vae/config.json and image_encoder/config.json (architecture only)
-SVD_VAE_CONFIG = {
-    "in_channels": 3, "out_channels": 3, "down_block_types": ["DownEncoderBlock2D"] * 4,
-    "block_out_channels": [128, 256, 512, 512], "layers_per_block": 2, "latent_channels": 4,
-    "sample_size": 768, "scaling_factor": 0.18215, "force_upcast": True,
-}
+# stabilityai/stable-video-diffusion-img2vid-xt image_encoder/config.json (architecture only)
 CLIP_VIT_H_CONFIG = {
     "hidden_size": 1280, "intermediate_size": 5120, "projection_dim": 1024, "num_hidden_layers": 32,
     "num_attention_heads": 16, "image_size": 224, "patch_size": 14, "hidden_act": "gelu",
@@ -51,9 +47,8 @@ def full_components(variant: str) -> Components:
     """The released architectures with random weights (diffusers' UNet defaults are SVD-xt's)."""
     torch.manual_seed(0)
     unet = UNetSpatioTemporalConditionModelVid2vid(in_channels=UNET_IN_CHANNELS[variant])
-    encoder = CLIPVisionModelWithProjection(CLIPVisionConfig(**CLIP_VIT_H_CONFIG))
-    clip = ClipFrameEncoder(encoder, (0.48145466, 0.4578275, 0.40821073), (0.26862954, 0.26130258, 0.27577711))
-    return Components(AutoencoderKLTemporalDecoder(**SVD_VAE_CONFIG), clip,
+    clip = ClipFrameEncoder.tiny(CLIP_VIT_H_CONFIG)  # any config: random weights, CLIP's default normalisation
+    return Components(AutoencoderKLTemporalDecoder(**SVD_XT_VAE_CONFIG), clip,
                       EulerDiscreteScheduler(**SVD_XT_SCHEDULER_CONFIG), unet, PointMapVAE(), variant)
 
 
@@ -76,8 +71,7 @@ def main() -> None:
     if args.threads:
         torch.set_num_threads(args.threads)
     device = torch.device(args.device)
-    dtype = {"fp32": torch.float32, "fp16": torch.float16, "bf16": torch.bfloat16}.get(
-        args.dtype, torch.float16 if device.type == "cuda" else torch.float32)
+    dtype = DTYPES.get(args.dtype, torch.float16 if device.type == "cuda" else torch.float32)
 
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:

@@ -31,9 +31,9 @@ from pathlib import Path
 
 import torch
 
-TINY_SVD = {"dir": None, "tiny_vae": {
-    "block_out_channels": [32, 64], "in_channels": 3, "out_channels": 3,
-    "down_block_types": ["DownEncoderBlock2D", "DownEncoderBlock2D"], "latent_channels": 4, "layers_per_block": 1}}
+from gcrafter.models.svd_vae import SVD_XT_VAE_CONFIG, TINY_SVD_VAE_CONFIG
+
+TINY_SVD = {"dir": None, "tiny_vae": dict(TINY_SVD_VAE_CONFIG)}
 TINY_PMAP = {"in_channels": 4, "latent_channels": 4, "enc_down_block_types": ["DownEncoderBlock2D"] * 2,
              "enc_block_out_channels": [32, 64], "enc_layers_per_block": 1, "dec_block_out_channels": [64, 64],
              "dec_layers_per_block": 2, "out_channels": [1, 1, 1], "mid_block_add_attention": True,
@@ -41,9 +41,7 @@ TINY_PMAP = {"in_channels": 4, "latent_channels": 4, "enc_down_block_types": ["D
 RELEASED_PMAP = {**TINY_PMAP, "enc_down_block_types": ["DownEncoderBlock2D"] * 4,
                  "enc_block_out_channels": [128, 256, 512, 512], "enc_layers_per_block": 2,
                  "dec_block_out_channels": [128, 256, 512, 512], "dec_layers_per_block": 2}
-RELEASED_SVD = {"dir": None, "tiny_vae": {  # SVD-XT VAE architecture, random weights (nothing downloaded)
-    "block_out_channels": [128, 256, 512, 512], "in_channels": 3, "out_channels": 3,
-    "down_block_types": ["DownEncoderBlock2D"] * 4, "latent_channels": 4, "layers_per_block": 2}}
+RELEASED_SVD = {"dir": None, "tiny_vae": dict(SVD_XT_VAE_CONFIG)}  # SVD-XT VAE architecture, random weights
 
 
 def rss_mb() -> float:

@@ -164,12 +164,10 @@ class PointMapVAE(ModelMixin, ConfigMixin):
         so the side taps would stay at their random initialisation; zeroed, the clip decoder starts close to
         the per-frame decoder (the temporal GroupNorms still pool their statistics over the clip).
         """
-        for name, module in self.decoder.named_modules():
-            if isinstance(module, nn.Conv3d) and module.kernel_size[0] == 3 and any(
-                marker in f"decoder.{name}" for marker in TEMPORAL_PARAM_MARKERS
-            ):
-                module.weight[:, :, 0].zero_()
-                module.weight[:, :, 2].zero_()
+        for _, param in self.temporal_parameters():
+            if param.dim() == 5 and param.shape[2] == 3:  # Conv3d weight [out, in, 3, kh, kw]
+                param[:, :, 0].zero_()
+                param[:, :, 2].zero_()
 
     def temporal_layers_enabled(self) -> bool:
         """False once :meth:`disable_temporal_layers` has run (all mixers purely spatial)."""

@@ -8,7 +8,7 @@ from pathlib import Path
 import torch
 from diffusers import AutoencoderKLTemporalDecoder
 
-__all__ = ["TINY_SVD_VAE_CONFIG", "load_svd_vae"]
+__all__ = ["SVD_XT_VAE_CONFIG", "TINY_SVD_VAE_CONFIG", "load_svd_vae"]
 
 log = logging.getLogger(__name__)
 
@@ -20,6 +20,13 @@ TINY_SVD_VAE_CONFIG = {
     "down_block_types": ["DownEncoderBlock2D", "DownEncoderBlock2D"],
     "latent_channels": 4,
     "layers_per_block": 1,
+}
+
+# stabilityai/stable-video-diffusion-img2vid-xt vae/config.json (the architecture: for random-weight benchmarks)
+SVD_XT_VAE_CONFIG = {
+    "in_channels": 3, "out_channels": 3, "down_block_types": ["DownEncoderBlock2D"] * 4,
+    "block_out_channels": [128, 256, 512, 512], "layers_per_block": 2, "latent_channels": 4,
+    "sample_size": 768, "scaling_factor": 0.18215, "force_upcast": True,
 }
 
 

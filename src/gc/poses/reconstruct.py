@@ -70,7 +70,7 @@ def resolve_intrinsics(point_map: np.ndarray, mask: np.ndarray, K: np.ndarray | 
             raise ValueError("--intrinsics given: no intrinsics in the prediction file and none passed with --K")
         return K, "given"
     shared = mode in ("auto", "shared")
-    Kt = estimate_intrinsics(torch.as_tensor(np.array(point_map)), torch.as_tensor(np.array(mask)), shared=shared, square=square)
+    Kt = estimate_intrinsics(torch.as_tensor(point_map), torch.as_tensor(mask), shared=shared, square=square)  # no copies
     return Kt.numpy(), "shared fit" if shared else "per-frame fit"
 
 

@@ -11,7 +11,6 @@ from __future__ import annotations
 import importlib.util
 import logging
 
-import lightning as L
 import torch
 
 from .visualize import PointMapVisualizer, disparity_image
@@ -38,17 +37,10 @@ class UNetVisualizer(PointMapVisualizer):
         self.video = importlib.util.find_spec("moviepy") is not None
         self._said = False
 
-    def on_validation_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
-        before = self._last_step
-        super().on_validation_end(trainer, pl_module)
-        if self._last_step == before or self._last_step is None:
-            return  # nothing logged this time (too soon, no logger, no visuals)
+    def log_extra(self, writer, visuals: dict[str, torch.Tensor], step: int) -> None:
         if not self.video:
             if not self._said:
                 log.info("UNetVisualizer: moviepy is not installed; disparity is logged as frame grids only")
                 self._said = True
             return
-        writer = self._writer(trainer)
-        if writer is not None and hasattr(writer, "add_video"):
-            writer.add_video(f"{self.tag}/disparity_video", disparity_video(pl_module.latest_visuals),
-                             global_step=self._last_step, fps=self.fps)
+        writer.add_video(f"{self.tag}/disparity_video", disparity_video(visuals), global_step=step, fps=self.fps)

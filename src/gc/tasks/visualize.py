@@ -113,6 +113,10 @@ class PointMapVisualizer(L.Callback):
         vertices, colors = self.point_cloud(visuals)
         if vertices.shape[1]:
             writer.add_mesh(f"{self.tag}/points", vertices=vertices, colors=colors, global_step=step)
+        self.log_extra(writer, visuals, step)
+
+    def log_extra(self, writer, visuals: dict[str, torch.Tensor], step: int) -> None:
+        """Called after the grid and the point cloud were logged; subclasses add their own visuals here."""
 
     def point_cloud(self, visuals: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
         """First frame's predicted points ``[1, N, 3]`` (OpenCV, y and z flipped for the viewer) and colours."""
