@@ -1,7 +1,8 @@
-"""Coloured point clouds as binary little-endian PLY (``x y z`` float32, ``red green blue`` uchar).
+"""Coloured point clouds as PLY (``x y z`` float32, ``red green blue`` uchar; binary little-endian or ASCII).
 
-Any viewer (MeshLab, CloudCompare, Open3D, Blender) opens them; :func:`read_ply` reads them back with numpy
-alone. Coordinates are the camera frame of the point map (OpenCV: x right, y down, z forward).
+Any viewer (MeshLab, CloudCompare, Open3D, Blender) opens them; :func:`read_ply` reads the binary ones back
+with numpy alone. Inference writes point maps in their camera frame (OpenCV: x right, y down, z forward);
+``gcrafter-poses`` writes world-frame clouds through the same writer.
 """
 
 from __future__ import annotations
@@ -10,40 +11,62 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["PLY_DTYPE", "read_ply", "read_ply_header", "write_ply"]
+__all__ = ["CAMERA_FRAME_COMMENT", "PLY_DTYPE", "read_ply", "read_ply_header", "write_ply"]
 
-PLY_DTYPE = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1")])
+_XYZ = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
+PLY_DTYPE = np.dtype([*_XYZ, ("red", "u1"), ("green", "u1"), ("blue", "u1")])
+CAMERA_FRAME_COMMENT = "gcrafter point map (camera frame, OpenCV axes)"
 
 
-def write_ply(path: str | Path, points: np.ndarray, colors: np.ndarray | None = None, mask: np.ndarray | None = None) -> int:
+def write_ply(
+    path: str | Path,
+    points: np.ndarray,
+    colors: np.ndarray | None = None,
+    mask: np.ndarray | None = None,
+    *,
+    binary: bool = True,
+    comment: str | None = CAMERA_FRAME_COMMENT,
+    omit_missing_colors: bool = False,
+) -> int:
     """Write ``points [..., 3]`` (and ``colors [..., 3]`` uint8 or floats in [0, 1]) where ``mask`` is True.
 
-    Non-finite points are dropped. Returns the number of vertices written.
+    Non-finite points are dropped. Without ``colors`` the vertices are white, or carry no colour properties
+    with ``omit_missing_colors``. ``binary=False`` writes ASCII. Written to a temporary name and renamed, so
+    a reader never sees half a file. Returns the number of vertices written.
     """
     pts = np.asarray(points, dtype=np.float32).reshape(-1, 3)
     keep = np.isfinite(pts).all(axis=1)
     if mask is not None:
         keep &= np.asarray(mask, dtype=bool).reshape(-1)
+    coloured = colors is not None or not omit_missing_colors
     if colors is None:
         col = np.full((pts.shape[0], 3), 255, dtype=np.uint8)
     else:
         col = np.asarray(colors).reshape(-1, 3)
+        if col.shape[0] != pts.shape[0]:
+            raise ValueError(f"write_ply: {pts.shape[0]} points but {col.shape[0]} colours")
         if col.dtype != np.uint8:
             col = (np.clip(col.astype(np.float32), 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
-    vert = np.empty(int(keep.sum()), dtype=PLY_DTYPE)
+    vert = np.empty(int(keep.sum()), dtype=PLY_DTYPE if coloured else np.dtype(_XYZ))
     vert["x"], vert["y"], vert["z"] = pts[keep, 0], pts[keep, 1], pts[keep, 2]
-    vert["red"], vert["green"], vert["blue"] = col[keep, 0], col[keep, 1], col[keep, 2]
-    header = (
-        "ply\nformat binary_little_endian 1.0\ncomment gcrafter point map (camera frame, OpenCV axes)\n"
-        f"element vertex {vert.shape[0]}\n"
-        "property float x\nproperty float y\nproperty float z\n"
-        "property uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n"
-    )
+    props = ["property float x", "property float y", "property float z"]
+    if coloured:
+        vert["red"], vert["green"], vert["blue"] = col[keep, 0], col[keep, 1], col[keep, 2]
+        props += ["property uchar red", "property uchar green", "property uchar blue"]
+    lines = ["ply", f"format {'binary_little_endian' if binary else 'ascii'} 1.0"]
+    lines += [f"comment {comment}"] if comment else []
+    header = "\n".join([*lines, f"element vertex {vert.shape[0]}", *props, "end_header"]) + "\n"
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "wb") as f:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as f:
         f.write(header.encode("ascii"))
-        f.write(vert.tobytes())
+        if binary:
+            f.write(vert.tobytes())
+        elif vert.shape[0]:
+            fmt = "%.7g %.7g %.7g" + (" %d %d %d" if coloured else "")
+            np.savetxt(f, np.column_stack([vert[name] for name in vert.dtype.names]).astype(object), fmt=fmt)
+    tmp.replace(path)
     return int(vert.shape[0])
 
 

@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 import torch
 
+from ..export.ply import write_ply as export_ply
 from .rotations import invert_pose, matrix_to_quaternion
 
 __all__ = ["write_colmap", "write_poses", "write_ply", "write_reconstruction", "COLMAP_PIXEL_OFFSET"]
@@ -120,37 +121,10 @@ def write_poses(path_stem: str | Path, c2w: np.ndarray, K: np.ndarray, names: li
 
 
 def write_ply(path: str | Path, points: np.ndarray, colors: np.ndarray | None = None, binary: bool = True) -> Path:
-    """Point cloud ``points [N, 3]`` (float32 x, y, z) with optional ``colors [N, 3]`` uint8 as PLY."""
-    path = Path(path)
-    pts = np.asarray(points, np.float32).reshape(-1, 3)
-    n = len(pts)
-    props = ["property float x", "property float y", "property float z"]
-    dtype = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
-    if colors is not None:
-        cols = np.asarray(colors, np.uint8).reshape(-1, 3)
-        if len(cols) != n:
-            raise ValueError(f"write_ply: {n} points but {len(cols)} colours")
-        props += ["property uchar red", "property uchar green", "property uchar blue"]
-        dtype += [("red", "u1"), ("green", "u1"), ("blue", "u1")]
-    fmt = "binary_little_endian" if binary else "ascii"
-    header = "\n".join(["ply", f"format {fmt} 1.0", f"element vertex {n}", *props, "end_header"]) + "\n"
-    rec = np.empty(n, dtype=dtype)
-    rec["x"], rec["y"], rec["z"] = pts[:, 0], pts[:, 1], pts[:, 2]
-    if colors is not None:
-        rec["red"], rec["green"], rec["blue"] = cols[:, 0], cols[:, 1], cols[:, 2]
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as fh:
-        fh.write(header.encode("ascii"))
-        if binary:
-            fh.write(rec.tobytes())
-        else:
-            for r in rec:
-                vals = [f"{r['x']:.7g}", f"{r['y']:.7g}", f"{r['z']:.7g}"]
-                if colors is not None:
-                    vals += [str(r["red"]), str(r["green"]), str(r["blue"])]
-                fh.write((" ".join(vals) + "\n").encode("ascii"))
-    tmp.replace(path)
-    return path
+    """World-frame cloud ``points [N, 3]`` with optional ``colors [N, 3]`` uint8 (none: no colour properties),
+    through :func:`gcrafter.export.write_ply`."""
+    export_ply(path, points, colors, binary=binary, comment=None, omit_missing_colors=True)
+    return Path(path)
 
 
 def write_reconstruction(
