@@ -6,8 +6,9 @@ Frames/s of ``ShardDataModule``'s training loader (image mode and clip mode, 1 a
 raw decode bound: decoding the same frames (every frame of the shard set; JPEG + 16-bit PNG with OpenCV,
 bytes already in memory, no pipeline) with the same number of processes. A second table compares CPU time
 in one process (the loader with ``num_workers=0`` vs plain decoding): the per-worker efficiency, robust to a
-shared machine. The wall-clock rows with workers also pay for handing batches to the main process
-(shared memory), which the bound does not.
+shared machine; its ``+zoom`` rows add the paper's random-resize augmentation. The wall-clock rows with
+workers also pay for handing batches to the main process (fresh shared memory, measured on its own in
+the last line), which the bound does not.
 
 Two shard sets are measured: ``clean``, the procedural synthetic set (smooth images, ~90 KB a frame), and
 ``textured``, the same scenes with sensor-like noise (RGB sigma 4, depth 0.2 %), whose ~320 KB frames are
@@ -38,6 +39,8 @@ from gcrafter.data.datamodule import ShardDataModule
 from gcrafter.data.decode import BatchBuffer
 from gcrafter.data.shards import ensure_synthetic_shards, list_shards
 from gcrafter.data.tario import iter_tar_members
+
+PAPER_ZOOM = (1.0, 1.5)  # conf/data/mix.yaml random_resize
 
 
 class TexturedReader(SyntheticReader):
@@ -104,20 +107,26 @@ def decode_bound(frames: list[tuple[bytes, bytes]], procs: int, pool=None) -> tu
     return n / wall, n / sum(p[2] for p in parts)
 
 
-def make_module(root: str, mode: str, workers: int, batches: int, batch_size: int, frames: int) -> ShardDataModule:
+WARMUP = 6  # batches per worker before timing: the allocator's heap reaches its steady size
+
+
+def make_module(root: str, mode: str, workers: int, batches: int, batch_size: int, frames: int,
+                zoom: tuple[float, float] = (1.0, 1.0)) -> ShardDataModule:
     num_frames = (1, 1) if mode == "image" else (frames, frames)
     return ShardDataModule(root=root, datasets={"synthetic": 1.0}, mode=mode, num_frames=num_frames,
-                           batch_size=batch_size, num_workers=workers, epoch_batches=batches + 2 * max(workers, 1),
-                           shuffle_buffer=8, pin_memory=False, persistent_workers=False)
+                           batch_size=batch_size, num_workers=workers,
+                           epoch_batches=batches + WARMUP * max(workers, 1), shuffle_buffer=8, pin_memory=False,
+                           persistent_workers=False, random_resize=zoom)
 
 
-def loader_fps(root: str, mode: str, workers: int, batches: int, batch_size: int, frames: int) -> tuple[float, float]:
-    """``(wall frames/s, frames per CPU-second of this process)`` after a warm-up of 2 batches per worker.
-
-    The CPU figure is meaningful with ``workers=0`` (all work in this process): the per-worker cost.
+def loader_fps(root: str, mode: str, workers: int, batches: int, batch_size: int, frames: int,
+               zoom: tuple[float, float] = (1.0, 1.0)) -> tuple[float, float]:
+    """``(wall frames/s, frames per CPU-second of this process)`` after a warm-up of ``WARMUP`` batches per
+    worker. The CPU figure is meaningful with ``workers=0`` (all work in this process): the per-worker cost.
+    ``zoom``: the random-resize augmentation's range (``(1, 1)`` = off).
     """
-    it = iter(make_module(root, mode, workers, batches, batch_size, frames).train_dataloader())
-    for _ in range(2 * max(workers, 1)):
+    it = iter(make_module(root, mode, workers, batches, batch_size, frames, zoom).train_dataloader())
+    for _ in range(WARMUP * max(workers, 1)):
         next(it)
     n, t, c = 0, time.perf_counter(), time.process_time()
     for _ in range(batches):
@@ -170,23 +179,29 @@ def main(argv: list[str] | None = None) -> int:
                 for mode in ("image", "clip"):
                     for w in (0, 1, 2):
                         keep((mode, w), loader_fps(root, mode, w, args.batches, args.batch_size, args.frames))
+                    keep((mode, "zoom"), loader_fps(root, mode, 0, args.batches, args.batch_size, args.frames,
+                                                    PAPER_ZOOM))
             kb = sum(len(a) + len(b) for a, b in frames) / len(frames) / 1e3
             for mode in ("image", "clip"):
                 for w in (1, 2):
                     fps, ref = best[(mode, w)][0], best[("decode", w)][0]
                     rows.append((name, mode, w, fps, ref))
                     figures[f"{name}_{mode}_{w}w_vs_decode"] = round(fps / ref, 3)
-                cpu, ref = best[(mode, 0)][1], best[("decode", 1)][1]
-                cpu_rows.append((name, kb, mode, cpu, ref))
-                figures[f"{name}_{mode}_per_worker_cpu_vs_decode"] = round(cpu / ref, 3)
+                ref = best[("decode", 1)][1]
+                for label, key, tag in ((mode, (mode, 0), ""), (f"{mode}+zoom", (mode, "zoom"), "_zoom")):
+                    cpu = best[key][1]
+                    cpu_rows.append((name, kb, label, cpu, ref))
+                    figures[f"{name}_{mode}{tag}_per_worker_cpu_vs_decode"] = round(cpu / ref, 3)
             figures[f"{name}_decode_fps_1"] = round(best[("decode", 1)][0], 1)
     print(f"{'set':<9} {'mode':<6} {'workers':>7} {'loader fr/s':>12} {'decode fr/s':>12} {'ratio':>6}   (wall clock)")
     for name, mode, w, fps, ref in rows:
         print(f"{name:<9} {mode:<6} {w:>7} {fps:>12.1f} {ref:>12.1f} {fps / ref:>6.2f}")
-    print(f"{'set':<9} {'KB/frame':>8} {'mode':<6} {'loader fr/cpu-s':>16} {'decode fr/cpu-s':>16} {'ratio':>6}"
+    print(f"{'set':<9} {'KB/frame':>8} {'mode':<10} {'loader fr/cpu-s':>16} {'decode fr/cpu-s':>16} {'ratio':>6}"
           "   (one process, CPU time: per-worker efficiency)")
     for name, kb, mode, cpu, ref in cpu_rows:
-        print(f"{name:<9} {kb:>8.0f} {mode:<6} {cpu:>16.1f} {ref:>16.1f} {cpu / ref:>6.2f}")
+        print(f"{name:<9} {kb:>8.0f} {mode:<10} {cpu:>16.1f} {ref:>16.1f} {cpu / ref:>6.2f}")
+    print(f"(+zoom: with the paper's random-resize augmentation, random_resize={list(PAPER_ZOOM)} as in "
+          "conf/data/mix.yaml: a bilinear resample of every RGB frame that the decode bound does not do)")
     handoff = handoff_ms_per_frame(args.batch_size)
     print(f"batch buffer, ms/frame of CPU: shared memory {handoff['shared']:.2f}, private {handoff['private']:.2f} "
           f"(a worker's handoff costs {handoff['shared'] - handoff['private']:.2f} ms/frame more)")

@@ -20,6 +20,7 @@ import webdataset as wds
 from torch.utils.data import DataLoader
 
 from .pipeline import Source, TrainStream, ValStream
+from .shard_index import DEFAULT_MAX_MEMBERS
 from .shards import ShardsNotFound, dataset_manifest, ensure_synthetic_shards, list_shards
 from .targets import REPRESENTATIONS, make_targets
 
@@ -38,6 +39,11 @@ class _EpochLoader(wds.WebLoader):
     def __iter__(self):
         self.stream.epoch += 1
         return super().__iter__()
+
+
+def _as_is(batch):
+    """The loader's ``collate_fn``: batches leave the stream complete (no per-key conversion walk)."""
+    return batch
 
 
 def _weights(datasets) -> dict[str, float]:
@@ -96,6 +102,8 @@ class ShardDataModule(L.LightningDataModule):
             (``sequences``, ``frames``, ``val_sequences``, ``seed``, ``height``, ``width``).
         retain_memory: glibc malloc tuning in the processes that assemble training batches (large batch
             buffers reuse freed memory instead of fresh pages; :mod:`gcrafter.data.malloc_tuning`).
+        index_cache_members: members of shard layouts each training process keeps between visits of a
+            shard (no tar header walk on a revisit; :mod:`gcrafter.data.shard_index`); 0 = off.
     """
 
     def __init__(
@@ -126,6 +134,7 @@ class ShardDataModule(L.LightningDataModule):
         prefetch_factor: int = 2,
         pin_memory: bool | None = None,
         retain_memory: bool = True,
+        index_cache_members: int = DEFAULT_MAX_MEMBERS,
     ) -> None:
         super().__init__()
         self.root = str(root)
@@ -156,6 +165,7 @@ class ShardDataModule(L.LightningDataModule):
         self.persistent_workers, self.prefetch_factor = bool(persistent_workers), int(prefetch_factor)
         self.pin_memory = torch.cuda.is_available() if pin_memory is None else bool(pin_memory)
         self.retain_memory = bool(retain_memory)
+        self.index_cache_members = int(index_cache_members)
         self.train_sources: list[Source] | None = None
         self.val_sources: list[Source] | None = None
 
@@ -211,14 +221,14 @@ class ShardDataModule(L.LightningDataModule):
             self.train_sources, mode=self.mode, num_frames=self.num_frames, batch_size=self.batch_size,
             frames_per_clip=self.frames_per_clip, out_size=self.resolution, zoom_range=self.random_resize,
             shuffle_buffer=self.shuffle_buffer, seed=self.seed, rank=rank, world_size=world, priors=self.priors,
-            retain_memory=self.retain_memory,
+            retain_memory=self.retain_memory, index_cache_members=self.index_cache_members,
         )
 
     def train_dataloader(self):
         workers = self.num_workers
         extra = {"persistent_workers": self.persistent_workers, "prefetch_factor": self.prefetch_factor} if workers else {}
         loader = _EpochLoader(self.train_stream(), batch_size=None, num_workers=workers, pin_memory=self.pin_memory,
-                              **extra)
+                              collate_fn=_as_is, **extra)
         return loader.with_epoch(self.epoch_batches).with_length(self.epoch_batches, silent=True)
 
     def val_stream(self) -> ValStream:
@@ -227,7 +237,8 @@ class ShardDataModule(L.LightningDataModule):
                          batch_size=self.val_batch_size, out_size=self.resolution, priors=self.priors)
 
     def val_dataloader(self):
-        return DataLoader(self.val_stream(), batch_size=None, num_workers=0, pin_memory=self.pin_memory)
+        return DataLoader(self.val_stream(), batch_size=None, num_workers=0, pin_memory=self.pin_memory,
+                          collate_fn=_as_is)
 
     # -------------------------------------------------------------------------------------- device
 

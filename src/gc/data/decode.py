@@ -12,7 +12,9 @@ batch to the main process copies nothing) and filled clip by clip: no per-clip s
 
 from __future__ import annotations
 
+import functools
 import math
+from collections import OrderedDict
 
 import numpy as np
 import torch
@@ -20,7 +22,15 @@ import torch
 from gcrafter.geometry import CoverCrop
 
 from .codec import CorruptMember, decode_depth_png, decode_meta, decode_rgb_jpeg, depth_lut, member
-from .resample import crop_intrinsics_np, is_identity, nearest_indices, resample_rgb, zoom_crop
+from .resample import (
+    crop_intrinsics_np,
+    crop_intrinsics_one,
+    is_identity,
+    nearest_indices,
+    resample_rgb,
+    take_nearest,
+    zoom_crop,
+)
 from .tario import member_bytes
 
 __all__ = ["FLOAT16_MAX", "BatchBuffer", "clip_start", "decode_into", "decode_window", "has_priors", "sample_meta"]
@@ -29,14 +39,26 @@ FLOAT16_MAX = 65000.0  # normalised depth is clamped below float16's largest fin
 MIN_SCALE = 1e-3  # clip_scale's lower clamp
 
 
+@functools.lru_cache(maxsize=1024)
+def _shared_meta(data: bytes) -> dict:
+    """``meta.json`` bytes -> parsed, validated meta, memoised: a resampled shard's clips are seen many times
+    (the bytes object itself comes back from the shard index, so its hash is computed once)."""
+    return decode_meta(data)
+
+
 def sample_meta(sample: dict) -> dict:
-    """Parsed, validated ``meta.json`` of a raw sample (cached in the sample as ``_meta``)."""
+    """Parsed, validated ``meta.json`` of a raw sample (cached in the sample as ``_meta``). Shared between
+    samples with the same bytes: read it, never modify it."""
     meta = sample.get("_meta")
     if meta is None:
         if "meta.json" not in sample:
             raise CorruptMember(f"{sample.get('__key__')}: no meta.json member")
-        where = f"{sample.get('__url__', '?')}:{sample.get('__key__')}/meta.json"
-        meta = decode_meta(member_bytes(sample["meta.json"]), where)
+        data = member_bytes(sample["meta.json"])
+        try:
+            meta = _shared_meta(data)
+        except CorruptMember:  # parse again to name the sample in the error (errors are not memoised)
+            decode_meta(data, f"{sample.get('__url__', '?')}:{sample.get('__key__')}/meta.json")
+            raise
         sample["_meta"] = meta
     return meta
 
@@ -55,12 +77,22 @@ def has_priors(sample: dict, positions: list[int]) -> bool:
     return "prior" in sample_meta(sample) and all(member(p, "prior.png") in sample for p in positions)
 
 
-def _lut(sample: dict, which: str, depth_range) -> np.ndarray:
-    """The sample's code -> depth table (cached in the sample: image mode decodes several frames of a clip)."""
-    cache = sample.setdefault("_lut", {})
-    if which not in cache:
-        cache[which] = depth_lut(*depth_range)
-    return cache[which]
+LUT_SLOTS = 4  # code -> depth tables kept per process (256 KB each)
+_LUTS: OrderedDict[tuple[float, float], np.ndarray] = OrderedDict()
+
+
+def _lut(depth_range) -> np.ndarray:
+    """The code -> depth table of ``depth_range`` from a small per-process LRU: image mode's frames of one clip
+    share it, and an evicted table's buffer is refilled (no fresh 256 KB per clip, nothing held by samples
+    waiting in the shuffle buffers). Valid until ``LUT_SLOTS`` other ranges have been asked for."""
+    key = (float(depth_range[0]), float(depth_range[1]))
+    lut = _LUTS.get(key)
+    if lut is None:
+        recycled = _LUTS.popitem(last=False)[1] if len(_LUTS) >= LUT_SLOTS else None
+        lut = _LUTS[key] = depth_lut(*key, out=recycled)
+    else:
+        _LUTS.move_to_end(key)
+    return lut
 
 
 def _member(sample: dict, name: str) -> bytes:
@@ -74,7 +106,7 @@ def _codes(sample: dict, name: str, height: int, width: int, idx) -> np.ndarray:
     codes = decode_depth_png(_member(sample, name))
     if codes.shape != (height, width):
         raise CorruptMember(f"{sample.get('__key__')}: {name} is {codes.shape}, meta says {(height, width)}")
-    return codes if idx is None else codes[idx[0][:, None], idx[1][None, :]]
+    return codes if idx is None else take_nearest(codes, idx)
 
 
 def _zoom_nf(nf: np.ndarray, crop: CoverCrop) -> np.ndarray:
@@ -193,13 +225,16 @@ def decode_into(sample: dict, positions: list[int], buf: BatchBuffer, b: int, zo
             raise CorruptMember(f"{sample.get('__key__')}: frame {p} RGB is {img.shape[:2]}, meta says {(H, W)}")
         rgb[t] = resample_rgb(img, crop)
     dr = meta["depth_range"]
-    depth = _depth_frames(sample, "depth.png", positions, _lut(sample, "depth", dr), H, W, idx, buf.np["mask"][b])
+    depth = _depth_frames(sample, "depth.png", positions, _lut(dr), H, W, idx, buf.np["mask"][b])
     scale = _normalise_into(depth, buf.np["mask"][b], float(dr[1]), buf.t["depth"][b], None)
-    buf.np["K"][b] = crop_intrinsics_np(np.asarray([meta["K"][p] for p in positions], np.float64), crop)
+    if len(positions) == 1:  # image mode: 4 numbers, cheaper as floats than through numpy
+        buf.np["K"][b, 0] = crop_intrinsics_one(meta["K"][positions[0]], crop)
+    else:
+        buf.np["K"][b] = crop_intrinsics_np(np.asarray([meta["K"][p] for p in positions], np.float64), crop)
     if buf.priors:
         prior = meta["prior"]
         pr = prior["depth_range"]
-        pdepth = _depth_frames(sample, "prior.png", positions, _lut(sample, "prior", pr), H, W, idx,
+        pdepth = _depth_frames(sample, "prior.png", positions, _lut(pr), H, W, idx,
                                buf.np["prior_mask"][b])
         _normalise_into(pdepth, buf.np["prior_mask"][b], float(pr[1]), buf.t["prior_depth"][b], scale)
         buf.np["prior_nf"][b] = _zoom_nf(np.asarray([prior["nf"][p] for p in positions], np.float64), crop)

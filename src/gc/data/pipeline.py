@@ -20,6 +20,7 @@ task can log the sum over workers (``train/data_skipped``).
 
 from __future__ import annotations
 
+import functools
 import logging
 import random
 from collections import Counter
@@ -30,6 +31,7 @@ from torch.utils.data import IterableDataset, get_worker_info
 
 from .decode import BatchBuffer, decode_into, has_priors, sample_meta
 from .malloc_tuning import retain_freed_memory
+from .shard_index import DEFAULT_MAX_MEMBERS, ShardIndexCache
 from .tario import tar_samples
 
 __all__ = ["SKIPPED", "SkipCounter", "Source", "TrainStream", "ValStream", "split_urls"]
@@ -210,7 +212,8 @@ class TrainStream(IterableDataset):
     ``num_frames`` per batch). ``zoom_range``: random-resize factors (``(1, 1)`` = off). ``priors``:
     ``"auto"`` (decode when every clip of a batch has them), ``"require"`` (skip clips without) or
     ``"ignore"``. ``retain_memory``: :func:`gcrafter.data.malloc_tuning.retain_freed_memory` in the process
-    that iterates the stream.
+    that iterates the stream. ``index_cache_members``: bound of each process's
+    :class:`~gcrafter.data.shard_index.ShardIndexCache` (shard layouts kept between visits; 0 = off).
     """
 
     def __init__(
@@ -228,6 +231,7 @@ class TrainStream(IterableDataset):
         world_size: int = 1,
         priors: str = "auto",
         retain_memory: bool = True,
+        index_cache_members: int = DEFAULT_MAX_MEMBERS,
     ) -> None:
         super().__init__()
         if mode not in ("image", "clip"):
@@ -247,6 +251,9 @@ class TrainStream(IterableDataset):
         self.out_size, self.zoom_range, self.shuffle_buffer = out_size, (z0, z1), max(1, int(shuffle_buffer))
         self.seed, self.rank, self.world_size, self.priors = int(seed), int(rank), int(world_size), priors
         self.retain_memory = bool(retain_memory)
+        if int(index_cache_members) < 0:
+            raise ValueError(f"index_cache_members must be >= 0 (0 = off), got {index_cache_members}")
+        self.index_cache = ShardIndexCache(int(index_cache_members))  # each worker fills its own copy
         self.epoch = 0  # advanced by the loader in the main process (non-persistent workers)
         self._iters = 0  # advanced in the worker's copy (persistent workers)
 
@@ -259,7 +266,8 @@ class TrainStream(IterableDataset):
         guard = _Guard(src.name)
         shards = wds.ResampledShards(list(urls), seed=seed, deterministic=True, worker_seed=lambda: 0,
                                      empty_check=True)
-        pipe = wds.DataPipeline(shards, guard.urls, _read_tars, guard.samples)
+        read = functools.partial(tar_samples, handler=_tar_handler, index_cache=self.index_cache)
+        pipe = wds.DataPipeline(shards, guard.urls, read, guard.samples)
         return iter(pipe)
 
     def __iter__(self):
