@@ -156,3 +156,32 @@ def test_write_tiny_models_helper(tmp_path, capsys):
                 "svd/feature_extractor", "svd/scheduler"):
         assert (tmp_path / "t" / sub).is_dir(), sub
     assert (tmp_path / "t" / "svd" / "model_index.json").is_file()
+
+
+@pytest.mark.parametrize("case", ["both-models", "unknown-benchmark", "missing-benchmark", "no-list"])
+def test_cli_input_errors_come_before_any_model_load(tmp_path, case, capsys, monkeypatch):
+    def no_load(*a, **k):
+        raise AssertionError("a model was loaded before the inputs were checked")
+
+    monkeypatch.setattr(infer, "load_prior", no_load)
+    monkeypatch.setattr(infer, "load_pipeline", no_load)
+    argv = ["--out", tmp_path / "o", "--quiet", "--prior", "flat"]
+    if case == "both-models":
+        mp4 = write_mp4(tmp_path / "ok.mp4", smooth_video(2, 16, 16))
+        argv = [mp4, *argv, "--tiny-random", "--model-dir", tmp_path]
+        expect = "exclusive"
+    elif case == "unknown-benchmark":
+        (tmp_path / "notabench").mkdir()
+        argv = ["--benchmark", tmp_path / "notabench", *argv, "--tiny-random"]
+        expect = "unknown benchmark 'notabench'"
+    elif case == "missing-benchmark":
+        argv = ["--benchmark", tmp_path / "sintel", *argv, "--tiny-random"]
+        expect = "no such folder"
+    else:
+        (tmp_path / "sintel").mkdir()
+        argv = ["--benchmark", tmp_path / "sintel", *argv, "--tiny-random"]
+        expect = "filename_list.txt"
+    rc, _, err = _run(capsys, argv)
+    assert rc == 2
+    lines = [line for line in err.splitlines() if line.startswith("gcrafter-infer: error:")]
+    assert len(lines) == 1 and expect in lines[0], err

@@ -40,7 +40,7 @@ from gcrafter.pipeline.resize import upsample_results
 from gcrafter.pipeline.sources import DownsampledSource, FrameSource
 from gcrafter.pipeline.tiny import write_tiny_components
 
-__all__ = ["BENCHMARK_SETTINGS", "build_parser", "main", "run_benchmark", "run_video"]
+__all__ = ["BENCHMARK_SETTINGS", "benchmark_entries", "build_parser", "main", "run_benchmark", "run_video"]
 
 log = logging.getLogger("gcrafter.infer")
 
@@ -127,15 +127,12 @@ def _device_dtype(args) -> tuple[torch.device, torch.dtype]:
 
 
 def load_pipeline(args, tmp: Path) -> GeometryCrafterPipeline:
-    if args.tiny_random and args.model_dir:
-        raise _Exit("--tiny-random and --model-dir are exclusive")
+    """The pipeline of ``--tiny-random`` or ``--model-dir`` (exactly one; :func:`_validate` checked)."""
     if args.tiny_random:
         model_dir, svd_dir = write_tiny_components(tmp / "tiny", seed=0)
         log.warning("--tiny-random: tiny random components (outputs are meaningless; for smoke runs only)")
-    elif args.model_dir:
-        model_dir, svd_dir = Path(args.model_dir), args.svd_dir
     else:
-        raise _Exit("no model: pass --model-dir DIR (point_map_vae/ + unet_<variant>/) or --tiny-random")
+        model_dir, svd_dir = Path(args.model_dir), args.svd_dir
     device, dtype = _device_dtype(args)
     return GeometryCrafterPipeline.from_pretrained(model_dir, svd_dir, variant=args.variant, device=device, dtype=dtype)
 
@@ -256,18 +253,29 @@ def _exports(writer: StreamingNpzWriter, base: FrameSource, npz_path: Path, args
 # -- benchmark ---------------------------------------------------------------------------------------------
 
 
-def run_benchmark(pipe: GeometryCrafterPipeline, prior, bench: Path, pred_root: Path, args) -> dict:
-    """All clips of ``bench/filename_list.txt`` into ``pred_root/<NAME>/...npz``; existing complete ones are kept."""
+def benchmark_entries(bench: Path) -> list:
+    """The clips of ``bench/filename_list.txt``; :class:`_Exit` naming an unknown NAME or a bad list (checked
+    before any model is loaded)."""
     from gcrafter.eval.gt import GTError, read_filename_list
 
-    name = bench.name
-    if name not in BENCHMARK_SETTINGS:
-        raise _Exit(f"--benchmark {bench}: unknown benchmark {name!r}; expected a folder named one of "
+    if not bench.is_dir():
+        raise _Exit(f"--benchmark {bench}: no such folder")
+    if bench.name not in BENCHMARK_SETTINGS:
+        raise _Exit(f"--benchmark {bench}: unknown benchmark {bench.name!r}; expected a folder named one of "
                     f"{', '.join(BENCHMARK_SETTINGS)}")
     try:
-        entries = read_filename_list(bench)
+        return read_filename_list(bench)
     except GTError as e:
         raise _Exit(str(e)) from e
+
+
+def run_benchmark(pipe: GeometryCrafterPipeline, prior, bench: Path, pred_root: Path, args,
+                  entries: list | None = None) -> dict:
+    """All clips of ``bench/filename_list.txt`` (``entries``, default: read it) into
+    ``pred_root/<NAME>/...npz``; existing complete ones are kept."""
+    name = bench.name
+    if entries is None:
+        entries = benchmark_entries(bench)
     settings = dict(BENCHMARK_SETTINGS[name], focal="per-frame")  # run.sh: --force_fixed_focal False
     done = skipped = failed = 0
     for entry in entries:
@@ -309,6 +317,10 @@ def _validate(args, parser: argparse.ArgumentParser) -> None:
         parser.error(f"--ply-every must be >= 0, got {args.ply_every}")
     if args.downsample_ratio is not None and not math.isfinite(args.downsample_ratio):
         parser.error("--downsample-ratio must be a finite number")
+    if args.tiny_random and args.model_dir:
+        parser.error("--tiny-random and --model-dir are exclusive")
+    if not args.tiny_random and not args.model_dir:
+        parser.error("no model: pass --model-dir DIR (point_map_vae/ + unet_<variant>/) or --tiny-random")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -332,14 +344,13 @@ def main(argv: list[str] | None = None) -> int:
         with tempfile.TemporaryDirectory(prefix="gcrafter-infer-") as tmp:
             if args.video and not Path(args.video).exists():
                 raise InputError(f"{args.video}: no such file or folder")
-            if args.benchmark and not Path(args.benchmark).is_dir():
-                raise InputError(f"--benchmark {args.benchmark}: no such folder")
+            entries = benchmark_entries(Path(args.benchmark)) if args.benchmark else None
             out = Path(args.out)
             sources = open_checked(args.video, args) if args.video else None
-            prior = load_prior(args)
+            prior = load_prior(args)  # models load only after every input check
             pipe = load_pipeline(args, Path(tmp))
             if args.benchmark:
-                result = run_benchmark(pipe, prior, Path(args.benchmark), out, args)
+                result = run_benchmark(pipe, prior, Path(args.benchmark), out, args, entries)
                 print(json.dumps(result))
                 return 1 if result["failed"] else 0
             src_name = Path(args.video).stem if Path(args.video).is_file() else Path(args.video).name

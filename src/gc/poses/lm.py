@@ -59,7 +59,7 @@ def _group_chunks(pairs: Pairs, T: int, chunk: int) -> tuple[Pairs, torch.Tensor
     """
     gid = pairs.fi * T + pairs.fj
     order = torch.argsort(gid, stable=True)
-    pairs = Pairs(*(getattr(pairs, k)[order] for k in ("src", "dst", "fi", "fj", "uv_i", "z_i", "uv_j", "z_j")))
+    pairs = pairs.select(order)
     _, counts = torch.unique_consecutive(gid[order], return_counts=True)
     ends = torch.cumsum(counts, 0).tolist()
     chunks, a, g0 = [], 0, 0
@@ -70,14 +70,17 @@ def _group_chunks(pairs: Pairs, T: int, chunk: int) -> tuple[Pairs, torch.Tensor
     return pairs, counts, chunks
 
 
-def solve_lm(state: PoseState, pairs: Pairs, K0: torch.Tensor, cfg: PoseConfig, scale: float, progress: bool) -> tuple[PoseState, list[float]]:
-    """Levenberg-Marquardt with IRLS weights of the robust loss; dense normal equations (``D ~ 6 T``)."""
+def solve_lm(state: PoseState, pairs: Pairs, K0: torch.Tensor, cfg: PoseConfig, scale: float, progress: bool,
+             cost: float | None = None) -> tuple[PoseState, list[float]]:
+    """Levenberg-Marquardt with IRLS weights of the robust loss; dense normal equations (``D ~ 6 T``).
+    ``cost``: ``total_cost`` of ``state`` when the caller has it (saves a residual pass)."""
     T = state.R.shape[0]
     pairs, counts, chunks = _group_chunks(pairs, T, cfg.chunk)
     idx, D = _local_index(pairs, T, cfg)
     C = idx.shape[1]
     starts = torch.cumsum(counts, 0) - counts
-    cost = total_cost(state, pairs, K0, cfg)
+    if cost is None:
+        cost = total_cost(state, pairs, K0, cfg)
     history, lam = [cost], 1e-4
     bar = tqdm(range(cfg.lm_iters), desc="poses (lm)", disable=not progress)
     for _ in bar:

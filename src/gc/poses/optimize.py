@@ -19,7 +19,7 @@ import torch
 from .adam import solve_adam
 from .intrinsics import focal_scale_intrinsics
 from .lm import solve_lm
-from .objective import PoseConfig, PoseState, state_residuals, total_cost
+from .objective import PoseConfig, PoseState, pair_cost, state_residuals, total_cost
 from .observations import Observations
 from .residuals import Pairs, lift
 from .rotations import make_pose, umeyama
@@ -99,17 +99,18 @@ def optimize_poses(obs: Observations, K: torch.Tensor, cfg: PoseConfig | None = 
     state = PoseState(init[:, :3, :3].clone(), init[:, :3, 3].clone(), torch.zeros(T, dtype=cfg.dtype), torch.zeros((), dtype=cfg.dtype))
     loss_init = total_cost(state, pairs, K0, cfg)
     if cfg.solver == "lm":
-        state, history = solve_lm(state, pairs, K0, cfg, scene_scale, progress)
+        state, history = solve_lm(state, pairs, K0, cfg, scene_scale, progress, cost=loss_init)
     elif cfg.solver == "adam":
         state, history = solve_adam(state, pairs, K0, cfg, scene_scale, progress)
     else:
         raise ValueError(f"unknown solver {cfg.solver!r}: expected lm or adam")
-    with torch.no_grad():
-        loss_final = total_cost(state, pairs, K0, cfg)
-        pix = []
+    with torch.no_grad():  # one residual pass: the final cost (as total_cost sums it) and the pixel errors
+        cost, pix = 0.0, []
         for a in range(0, pairs.num, cfg.chunk):
             r, front = state_residuals(state, pairs.chunk(a, a + cfg.chunk), K0, cfg)
+            cost += float(pair_cost(r, front, cfg))
             pix.append(torch.where(front, r[:, :2].norm(dim=-1), torch.full_like(r[:, 0], float("inf"))))
+        loss_final = cost / max(pairs.num, 1)
         err = torch.cat(pix) if pix else torch.zeros(0, dtype=cfg.dtype)
     c2w = make_pose(state.R, state.t)  # [T, 4, 4]
     stats = {

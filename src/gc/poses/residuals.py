@@ -8,7 +8,7 @@ and ``depth_weight * f * (z_proj - z_j) / z_j`` (the supplement compares ``[p_j,
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import torch
 
@@ -50,8 +50,12 @@ class Pairs:
     def num(self) -> int:
         return int(self.src.numel())
 
+    def select(self, index) -> Pairs:
+        """The pairs at ``index`` (a slice, or an index tensor) of every field."""
+        return Pairs(*(getattr(self, f.name)[index] for f in fields(self)))
+
     def chunk(self, start: int, stop: int) -> Pairs:
-        return Pairs(*(getattr(self, k)[start:stop] for k in ("src", "dst", "fi", "fj", "uv_i", "z_i", "uv_j", "z_j")))
+        return self.select(slice(start, stop))
 
 
 def _apply_rot(R: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
