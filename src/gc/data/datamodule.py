@@ -19,9 +19,11 @@ import torch.distributed as dist
 import webdataset as wds
 from torch.utils.data import DataLoader
 
+from .malloc_tuning import retain_freed_memory
 from .pipeline import Source, TrainStream, ValStream
 from .shard_index import DEFAULT_MAX_MEMBERS
 from .shards import ShardsNotFound, dataset_manifest, ensure_synthetic_shards, list_shards
+from .shm_pool import SlotLedger, take_out
 from .targets import REPRESENTATIONS, make_targets
 
 __all__ = ["ShardDataModule"]
@@ -30,15 +32,28 @@ log = logging.getLogger(__name__)
 
 
 class _EpochLoader(wds.WebLoader):
-    """``wds.WebLoader`` that advances the stream's epoch (its seeds) each time an epoch starts."""
+    """``wds.WebLoader`` that advances the stream's epoch (its seeds) each time an epoch starts and, with
+    workers and ``reuse_shared_memory``, takes each batch out of its worker's reused shared-memory slot
+    (:mod:`gcrafter.data.shm_pool`; the slot ledger is made here, before the workers start)."""
 
-    def __init__(self, dataset: TrainStream, **kw) -> None:
+    def __init__(self, dataset: TrainStream, reuse_shared_memory: bool = True, **kw) -> None:
         super().__init__(dataset, **kw)
         self.stream = dataset
+        self.workers = int(kw.get("num_workers", 0))
+        self.persistent = bool(kw.get("persistent_workers", False))
+        self.pinned = bool(kw.get("pin_memory", False))
+        # a worker has at most prefetch_factor requests outstanding, plus the batch being taken out
+        self.slots = int(kw.get("prefetch_factor") or 2) + 1 if reuse_shared_memory and self.workers else 0
 
     def __iter__(self):
         self.stream.epoch += 1
-        return super().__iter__()
+        if self.slots and (self.stream.ledger is None or not self.persistent):  # new workers: a new ledger
+            self.stream.ledger = SlotLedger(self.workers, self.slots)
+            if self.stream.retain_memory and not self.pinned:
+                retain_freed_memory()  # this process now copies every batch: reuse the freed ones' memory
+        batches = super().__iter__()
+        ledger = self.stream.ledger if self.slots else None
+        return batches if ledger is None else (take_out(b, ledger) for b in batches)
 
 
 def _as_is(batch):
@@ -104,6 +119,10 @@ class ShardDataModule(L.LightningDataModule):
             buffers reuse freed memory instead of fresh pages; :mod:`gcrafter.data.malloc_tuning`).
         index_cache_members: members of shard layouts each training process keeps between visits of a
             shard (no tar header walk on a revisit; :mod:`gcrafter.data.shard_index`); 0 = off.
+        reuse_shared_memory: workers fill ``prefetch_factor + 1`` reused shared-memory storages each, which
+            the main process frees as soon as it has the batch (pinned or copied), instead of a fresh
+            segment per batch (:mod:`gcrafter.data.shm_pool`). Without ``pin_memory`` the main process
+            copies each batch, and ``retain_memory`` then applies to it too.
     """
 
     def __init__(
@@ -135,6 +154,7 @@ class ShardDataModule(L.LightningDataModule):
         pin_memory: bool | None = None,
         retain_memory: bool = True,
         index_cache_members: int = DEFAULT_MAX_MEMBERS,
+        reuse_shared_memory: bool = True,
     ) -> None:
         super().__init__()
         self.root = str(root)
@@ -166,6 +186,7 @@ class ShardDataModule(L.LightningDataModule):
         self.pin_memory = torch.cuda.is_available() if pin_memory is None else bool(pin_memory)
         self.retain_memory = bool(retain_memory)
         self.index_cache_members = int(index_cache_members)
+        self.reuse_shared_memory = bool(reuse_shared_memory)
         self.train_sources: list[Source] | None = None
         self.val_sources: list[Source] | None = None
 
@@ -227,8 +248,8 @@ class ShardDataModule(L.LightningDataModule):
     def train_dataloader(self):
         workers = self.num_workers
         extra = {"persistent_workers": self.persistent_workers, "prefetch_factor": self.prefetch_factor} if workers else {}
-        loader = _EpochLoader(self.train_stream(), batch_size=None, num_workers=workers, pin_memory=self.pin_memory,
-                              collate_fn=_as_is, **extra)
+        loader = _EpochLoader(self.train_stream(), reuse_shared_memory=self.reuse_shared_memory, batch_size=None,
+                              num_workers=workers, pin_memory=self.pin_memory, collate_fn=_as_is, **extra)
         return loader.with_epoch(self.epoch_batches).with_length(self.epoch_batches, silent=True)
 
     def val_stream(self) -> ValStream:

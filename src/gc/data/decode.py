@@ -119,39 +119,50 @@ def _zoom_nf(nf: np.ndarray, crop: CoverCrop) -> np.ndarray:
 _ALIGN = 64  # byte alignment of each tensor inside a batch's single storage
 
 
-def _carve(specs: dict[str, tuple[tuple, torch.dtype]], shared: bool) -> dict[str, torch.Tensor]:
+def _carve(specs: dict[str, tuple[tuple, torch.dtype]], shared: bool, slots=None
+           ) -> tuple[dict[str, torch.Tensor], tuple[int, int] | None]:
     """Tensors ``{name: empty(shape, dtype)}`` as views of ONE storage (shared memory when ``shared``):
     one shared-memory segment per batch instead of one per tensor (each costs a segment, a copy and,
-    when sent to the main process, a file descriptor)."""
+    when sent to the main process, a file descriptor). ``slots`` (a
+    :class:`gcrafter.data.shm_pool.WorkerSlots`) supplies a reused shared storage; the lease it returns
+    (``(worker, slot)`` or None) comes back with the tensors."""
     offsets, total = {}, 0
     for name, (shape, dtype) in specs.items():
         offsets[name] = total
         nbytes = math.prod(shape) * torch.empty((), dtype=dtype).element_size()
         total += nbytes + (-nbytes) % _ALIGN
-    storage = torch.UntypedStorage._new_shared(max(total, 1)) if shared else torch.UntypedStorage(max(total, 1))
-    flat = torch.empty(0, dtype=torch.uint8).set_(storage)  # [total] bytes
+    lease = None
+    if slots is not None:
+        storage, lease = slots.acquire(total)
+    elif shared:
+        storage = torch.UntypedStorage._new_shared(max(total, 1))
+    else:
+        storage = torch.UntypedStorage(max(total, 1))
+    flat = torch.empty(0, dtype=torch.uint8).set_(storage)  # [>= total] bytes
     out = {}
     for name, (shape, dtype) in specs.items():
         nbytes = math.prod(shape) * torch.empty((), dtype=dtype).element_size()
         out[name] = flat[offsets[name] : offsets[name] + nbytes].view(dtype).view(shape)
-    return out
+    return out, lease
 
 
 class BatchBuffer:
     """Preallocated tensors of one batch: ``B`` clips of ``T`` frames at ``h x w``.
 
     ``rgb`` is stored channels-last ``[B, T, h, w, 3]`` (what OpenCV decodes) and exposed by :meth:`batch`
-    as a ``[B, T, 3, h, w]`` view. ``shared=True`` allocates in shared memory (inside DataLoader workers).
+    as a ``[B, T, 3, h, w]`` view. ``shared=True`` allocates in shared memory (inside DataLoader workers);
+    ``slots`` takes a reused shared storage from a worker's pool instead (:mod:`gcrafter.data.shm_pool`).
     """
 
-    def __init__(self, B: int, T: int, h: int, w: int, priors: bool = False, shared: bool = False) -> None:
+    def __init__(self, B: int, T: int, h: int, w: int, priors: bool = False, shared: bool = False,
+                 slots=None) -> None:
         specs = {"rgb": ((B, T, h, w, 3), torch.uint8), "depth": ((B, T, h, w), torch.float16),
                  "mask": ((B, T, h, w), torch.bool), "K": ((B, T, 4), torch.float32)}
         if priors:
             specs.update(prior_depth=((B, T, h, w), torch.float16), prior_mask=((B, T, h, w), torch.bool),
                          prior_nf=((B, T, 2), torch.float32))
         self.B, self.T = B, T
-        self.t = _carve(specs, shared)
+        self.t, self.lease = _carve(specs, shared, slots)
         self.np = {k: v.numpy() for k, v in self.t.items()}
         self.keys: list[str] = [""] * B
         self.size = (h, w)
@@ -162,6 +173,8 @@ class BatchBuffer:
         out = {k: v for k, v in self.t.items() if k != "rgb"}
         out["rgb"] = self.t["rgb"].permute(0, 1, 4, 2, 3)  # [B, T, 3, h, w]
         out["key"] = list(self.keys)
+        if self.lease is not None:
+            out["lease"] = self.lease  # the main process frees the slot (gcrafter.data.shm_pool.take_out)
         return out
 
 

@@ -32,6 +32,7 @@ from torch.utils.data import IterableDataset, get_worker_info
 from .decode import BatchBuffer, decode_into, has_priors, sample_meta
 from .malloc_tuning import retain_freed_memory
 from .shard_index import DEFAULT_MAX_MEMBERS, ShardIndexCache
+from .shm_pool import SlotLedger, WorkerSlots
 from .tario import tar_samples
 
 __all__ = ["SKIPPED", "SkipCounter", "Source", "TrainStream", "ValStream", "split_urls"]
@@ -156,9 +157,10 @@ class _Job:
 class _Filler:
     """Decodes jobs into a :class:`BatchBuffer`, replacing broken ones; counts and logs every failure."""
 
-    def __init__(self, out_size, priors: str) -> None:
+    def __init__(self, out_size, priors: str, slots: WorkerSlots | None = None) -> None:
         self.out_size = tuple(out_size) if out_size is not None else None
         self.priors = priors
+        self.slots = slots  # a worker's reused shared storages (None: a fresh segment per batch)
         self.failures = 0
 
     def size(self, job: _Job) -> tuple[int, int]:
@@ -178,7 +180,8 @@ class _Filler:
         B = len(jobs)
         priors = self.wants_priors(jobs)
         worker = get_worker_info()
-        buf = BatchBuffer(B, T, *self.size(jobs[0]), priors=priors, shared=worker is not None)
+        slots = self.slots if worker is not None else None
+        buf = BatchBuffer(B, T, *self.size(jobs[0]), priors=priors, shared=worker is not None, slots=slots)
         b, queue = 0, list(reversed(jobs))
         while b < B:
             if not queue and next_job is None:
@@ -196,6 +199,8 @@ class _Filler:
             self.failures = 0
             b += 1
         if b == 0:
+            if buf.lease is not None:
+                slots.ledger.free(*buf.lease)
             return None
         batch = buf.batch()
         if b < B:
@@ -254,6 +259,8 @@ class TrainStream(IterableDataset):
         if int(index_cache_members) < 0:
             raise ValueError(f"index_cache_members must be >= 0 (0 = off), got {index_cache_members}")
         self.index_cache = ShardIndexCache(int(index_cache_members))  # each worker fills its own copy
+        self.ledger: SlotLedger | None = None  # set in the main process by the loader (reused shared memory)
+        self._slots: WorkerSlots | None = None  # this worker's storages (created in the worker)
         self.epoch = 0  # advanced by the loader in the main process (non-persistent workers)
         self._iters = 0  # advanced in the worker's copy (persistent workers)
 
@@ -285,10 +292,20 @@ class TrainStream(IterableDataset):
         )
         if self.priors == "require":
             samples = self._with_priors(samples)
-        filler = _Filler(self.out_size, self.priors)
+        filler = _Filler(self.out_size, self.priors, self._worker_slots(worker))
         if self.mode == "clip":
             return self._clip_batches(samples, filler, rng)
         return self._image_batches(samples, filler, rng)
+
+    def _worker_slots(self, worker: int) -> WorkerSlots | None:
+        """This worker's reused shared storages (None in the main process or without a ledger); each pass
+        over the stream starts with all of them free (see :mod:`gcrafter.data.shm_pool`)."""
+        if self.ledger is None or get_worker_info() is None or worker >= self.ledger.flags.shape[0]:
+            return None
+        if self._slots is None or self._slots.ledger is not self.ledger:
+            self._slots = WorkerSlots(self.ledger, worker)
+        self._slots.reset()
+        return self._slots
 
     @staticmethod
     def _with_priors(samples):
