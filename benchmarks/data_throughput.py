@@ -7,8 +7,8 @@ raw decode bound: decoding the same frames (every frame of the shard set; JPEG +
 bytes already in memory, no pipeline) with the same number of processes. A second table compares CPU time
 in one process (the loader with ``num_workers=0`` vs plain decoding): the per-worker efficiency, robust to a
 shared machine; its ``+zoom`` rows add the paper's random-resize augmentation. The wall-clock rows with
-workers also pay for handing batches to the main process (fresh shared memory, measured on its own in
-the last line), which the bound does not.
+workers also pay for handing batches to the main process (reused shared-memory slots, which the main
+process copies out; measured on their own in the last line), which the bound does not.
 
 Two shard sets are measured: ``clean``, the procedural synthetic set (smooth images, ~90 KB a frame), and
 ``textured``, the same scenes with sensor-like noise (RGB sigma 4, depth 0.2 %), whose ~320 KB frames are
@@ -38,6 +38,7 @@ from gcrafter.data.codec import member
 from gcrafter.data.datamodule import ShardDataModule
 from gcrafter.data.decode import BatchBuffer
 from gcrafter.data.shards import ensure_synthetic_shards, list_shards
+from gcrafter.data.shm_pool import SlotLedger, WorkerSlots, take_out
 from gcrafter.data.tario import iter_tar_members
 
 PAPER_ZOOM = (1.0, 1.5)  # conf/data/mix.yaml random_resize
@@ -136,16 +137,27 @@ def loader_fps(root: str, mode: str, workers: int, batches: int, batch_size: int
 
 
 def handoff_ms_per_frame(batch_size: int, h: int = 320, w: int = 640, repeats: int = 10) -> dict[str, float]:
-    """CPU ms per frame of allocating and writing one batch buffer: in shared memory (what a worker hands
-    to the main process) vs private memory (no workers). The difference is the handoff's own cost."""
+    """CPU ms per frame of allocating and writing one batch buffer: a fresh shared-memory segment (what a
+    worker hands over without slot reuse), a reused slot (``reuse_shared_memory``, the default), and
+    private memory (no workers). The main process's copy out of a slot is measured as ``take_out``."""
     out = {}
-    for kind, shared in (("shared", True), ("private", False)):
+    ledger = SlotLedger(workers=1, slots=1)
+    slots = WorkerSlots(ledger, 0)
+    for kind in ("fresh_shared", "reused_slot", "private", "take_out"):
         best = float("inf")
         for _ in range(repeats):
             c = time.process_time()
-            buf = BatchBuffer(batch_size, 1, h, w, shared=shared)
-            for t in buf.t.values():
-                t.view(-1).view(torch.uint8).fill_(1) if t.dtype != torch.bool else t.fill_(True)
+            if kind == "take_out":
+                buf = BatchBuffer(batch_size, 1, h, w, slots=slots)
+                c = time.process_time()
+                take_out(buf.batch(), ledger)
+            else:
+                buf = BatchBuffer(batch_size, 1, h, w, shared=kind == "fresh_shared",
+                                  slots=slots if kind == "reused_slot" else None)
+                for t in buf.t.values():
+                    t.view(-1).view(torch.uint8).fill_(1) if t.dtype != torch.bool else t.fill_(True)
+                if buf.lease is not None:
+                    ledger.free(*buf.lease)
             best = min(best, time.process_time() - c)
         out[kind] = 1e3 * best / batch_size
     return out
@@ -203,10 +215,11 @@ def main(argv: list[str] | None = None) -> int:
     print(f"(+zoom: with the paper's random-resize augmentation, random_resize={list(PAPER_ZOOM)} as in "
           "conf/data/mix.yaml: a bilinear resample of every RGB frame that the decode bound does not do)")
     handoff = handoff_ms_per_frame(args.batch_size)
-    print(f"batch buffer, ms/frame of CPU: shared memory {handoff['shared']:.2f}, private {handoff['private']:.2f} "
-          f"(a worker's handoff costs {handoff['shared'] - handoff['private']:.2f} ms/frame more)")
-    figures["handoff_shared_ms_per_frame"] = round(handoff["shared"], 3)
-    figures["handoff_private_ms_per_frame"] = round(handoff["private"], 3)
+    print(f"batch buffer, ms/frame of CPU: fresh shared segment {handoff['fresh_shared']:.2f}, reused slot "
+          f"{handoff['reused_slot']:.2f}, private {handoff['private']:.2f}; the main process's copy out of a "
+          f"slot {handoff['take_out']:.2f}")
+    for kind, value in handoff.items():
+        figures[f"handoff_{kind}_ms_per_frame"] = round(value, 3)
     print(json.dumps(figures))
     return 0
 
