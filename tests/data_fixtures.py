@@ -9,7 +9,7 @@ import numpy as np
 from data_prep.build import BuildOptions, build
 from data_prep.readers.base import CorruptFrame, RawFrame, Reader, SequenceRef
 
-__all__ = ["FakeReader", "build_fake", "fake_depth", "fake_K"]
+__all__ = ["FakeReader", "build_fake", "fake_clip_shards", "fake_depth", "fake_K"]
 
 
 def fake_K(height: int, width: int) -> np.ndarray:
@@ -82,6 +82,14 @@ def build_fake(tmp: Path, out: Path | None = None, opts: BuildOptions | None = N
     reader = FakeReader(make_root(tmp), **reader_kw)
     opts = opts or BuildOptions(clip_len=4, height=16, width=32, shard_frames=8, progress=False)
     return build(reader, out or tmp / "shards", opts)
+
+
+def fake_clip_shards(tmp: Path, n_seq: int) -> Path:
+    """``<tmp>/shards/fake``: ``n_seq`` sequences x 8 frames (24x40 stored at 16x32), clips of 4, 8 frames a
+    shard; returns the shard root."""
+    opts = BuildOptions(clip_len=4, height=16, width=32, shard_frames=8, progress=False)
+    build_fake(tmp, out=tmp / "shards", opts=opts, n_seq=n_seq, n_frames=8, height=24, width=40)
+    return tmp / "shards"
 
 
 CorruptFrame = CorruptFrame  # re-exported for tests

@@ -9,21 +9,16 @@ import pytest
 import torch
 
 import gcrafter.data.tario as tario
-from data_prep.build import BuildOptions
 from gcrafter.data.datamodule import ShardDataModule
 from gcrafter.data.decode import sample_meta
 from gcrafter.data.shard_index import ShardIndexCache
 from gcrafter.data.tario import LazyMember, member_bytes, tar_samples
-from tests.data_fixtures import build_fake
+from tests.data_fixtures import fake_clip_shards
 
 
 @pytest.fixture(scope="module")
 def shards(tmp_path_factory):
-    """``fake``: 3 sequences x 8 frames at 16x32 in clips of 4, 8 frames a shard (3 shards)."""
-    tmp = tmp_path_factory.mktemp("index")
-    opts = BuildOptions(clip_len=4, height=16, width=32, shard_frames=8, progress=False)
-    build_fake(tmp, out=tmp / "shards", opts=opts, n_seq=3, n_frames=8, height=24, width=40)
-    return tmp / "shards"
+    return fake_clip_shards(tmp_path_factory.mktemp("index"), n_seq=3)  # 3 shards of two 4-frame clips
 
 
 def _urls(root):

@@ -7,19 +7,15 @@ from __future__ import annotations
 import pytest
 import torch
 
-from data_prep.build import BuildOptions
 from gcrafter.data.datamodule import ShardDataModule
 from gcrafter.data.decode import BatchBuffer
 from gcrafter.data.shm_pool import BUSY, FREE, SlotLedger, WorkerSlots, take_out
-from tests.data_fixtures import build_fake
+from tests.data_fixtures import fake_clip_shards
 
 
 @pytest.fixture(scope="module")
 def shards(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("shm")
-    opts = BuildOptions(clip_len=4, height=16, width=32, shard_frames=8, progress=False)
-    build_fake(tmp, out=tmp / "shards", opts=opts, n_seq=4, n_frames=8, height=24, width=40)
-    return tmp / "shards"
+    return fake_clip_shards(tmp_path_factory.mktemp("shm"), n_seq=4)  # 4 shards of two 4-frame clips
 
 
 def _dm(root, reuse, workers=2, persistent=False, mode="clip", batches=10):
@@ -119,3 +115,23 @@ def test_pinned_batches_free_the_slot_without_a_copy(monkeypatch):
 def test_ledger_checks_its_sizes():
     with pytest.raises(ValueError, match="workers >= 1 and slots >= 1"):
         SlotLedger(0, 3)
+
+
+def test_a_shrunk_batch_keeps_its_lease(shards, monkeypatch):
+    """A batch that loses a broken clip (no replacement) still frees its slot when taken out."""
+    import types
+
+    import gcrafter.data.pipeline as pipeline
+    from gcrafter.data.tario import tar_samples
+
+    url = sorted(str(p) for p in (shards / "fake").glob("train-*.tar"))[0]
+    good = next(iter(tar_samples([{"url": url}], lambda e: True)))
+    broken = {k: v for k, v in good.items() if not k.endswith("depth.png")}  # no depth members
+    monkeypatch.setattr(pipeline, "get_worker_info", lambda: types.SimpleNamespace(id=0))
+    ledger = SlotLedger(workers=1, slots=1)
+    filler = pipeline._Filler(None, "ignore", WorkerSlots(ledger, 0))
+    jobs = [pipeline._Job(good, [0, 1], 1.0), pipeline._Job(broken, [0, 1], 1.0)]
+    batch = filler.fill(jobs, None, 2)
+    assert batch["depth"].shape[0] == 1 and batch["lease"] == (0, 0)
+    out = take_out(batch, ledger)
+    assert int(ledger.flags[0, 0]) == FREE and out["depth"].shape[:2] == (1, 2) and not out["depth"].is_shared()

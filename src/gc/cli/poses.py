@@ -168,7 +168,7 @@ def run(args: argparse.Namespace) -> dict:
     paths = write_reconstruction(
         out, c2w, Kout, frames, cloud, shared_camera=shared, binary_ply=not args.ascii_ply,
         write_images=not args.no_images, dynamic_ply=not args.no_dynamic_ply, colmap_points=args.colmap_points,
-        extra_poses={"depth_scale": res.depth_scale.numpy(), "image_size": np.array([H, W])},
+        extra_poses={"depth_scale": res.depth_scale.numpy()}, image_size=(H, W),
     )
     np.savez(out / "tracks.npz", tracks=est.tracks.xy, visibility=est.tracks.visible, window=est.tracks.window,
              windows=np.array(est.windows))

@@ -204,7 +204,7 @@ class _Filler:
             return None
         batch = buf.batch()
         if b < B:
-            batch = {k: v[:b] for k, v in batch.items()}
+            batch = {k: v if k == "lease" else v[:b] for k, v in batch.items()}  # the rows decoded
         # plain ints (no device copy): this worker's id and its running count of skipped samples
         batch["data_skipped"] = (worker.id if worker is not None else -1, SKIPPED.total())
         return batch

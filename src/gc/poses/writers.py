@@ -139,8 +139,10 @@ def write_reconstruction(
     dynamic_ply: bool = True,
     colmap_points: bool = False,
     extra_poses: dict | None = None,
+    image_size: tuple[int, int] | None = None,
 ) -> dict[str, str]:
-    """Write the whole reconstruction under ``out``; returns ``{what: path}``.
+    """Write the whole reconstruction under ``out``; returns ``{what: path}``. ``image_size = (H, W)`` is
+    needed when there are no ``frames``; ``extra_poses`` are extra arrays for ``poses.npz``.
 
     Layout: ``sparse/0/{cameras,images,points3D}.txt`` (COLMAP), ``images/frame_%05d.png``, ``poses.npz``
     and ``poses.json`` (camera-to-world), ``points_static.ply`` (fused static cloud), and, when there are
@@ -149,7 +151,12 @@ def write_reconstruction(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     T = c2w.shape[0]
-    H, W = (frames.shape[1:3] if frames is not None else extra_poses["image_size"])
+    if frames is not None:
+        H, W = frames.shape[1:3]
+    elif image_size is not None:
+        H, W = image_size
+    else:
+        raise ValueError("write_reconstruction: pass image_size=(H, W) when there are no frames")
     names = [f"frame_{t:05d}.png" for t in range(T)]
     paths: dict[str, str] = {}
     if write_images and frames is not None:
@@ -161,8 +168,7 @@ def write_reconstruction(
     pts = cloud.points if colmap_points else None
     cols = cloud.colors if colmap_points else None
     paths["colmap"] = str(write_colmap(out / "sparse" / "0", c2w, K, names, int(W), int(H), shared_camera, pts, cols))
-    extra = {k: v for k, v in (extra_poses or {}).items() if k != "image_size"}
-    npz, js = write_poses(out / "poses", c2w, K, names, int(W), int(H), extra)
+    npz, js = write_poses(out / "poses", c2w, K, names, int(W), int(H), extra_poses)
     paths["poses_npz"], paths["poses_json"] = str(npz), str(js)
     paths["static_ply"] = str(write_ply(out / "points_static.ply", cloud.points, cloud.colors, binary_ply))
     if len(cloud.dynamic_points):
