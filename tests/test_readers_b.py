@@ -292,3 +292,28 @@ def test_build_cli_passes_reader_options(tmp_path, capsys):
     assert manifest["totals"]["frames"] == 6  # 3 views x (full, empty)
     assert data_prep_main([*args, "--option", "no_such_option=1"]) == 2
     assert "no_such_option" in capsys.readouterr().err
+
+
+# a sequence folder of the layout that holds no frame: where each reader would find it
+EMPTY_SEQUENCE = {
+    "mvs_synth": "GTAV_720/9999/images",
+    "tartanair": "abandonedfactory/Easy/P099/image_left",
+    "vkitti2": "Scene01/clone/frames/rgb/Camera_9",
+}
+SIBLINGS = {"mvs_synth": ("depths", "poses"), "tartanair": ("depth_left",), "vkitti2": ()}  # the layout checks
+
+
+@pytest.mark.parametrize("name", sorted(EMPTY_SEQUENCE))
+def test_an_empty_sequence_folder_is_a_counted_skip(name, tmp_path):
+    """DESIGN: nothing is dropped without a counted, logged warning (the build's skipped_inputs)."""
+    WRITERS[name](tmp_path)
+    empty = tmp_path / EMPTY_SEQUENCE[name]
+    empty.mkdir(parents=True)
+    for sibling in SIBLINGS[name]:
+        (empty.parent / sibling).mkdir()
+    kw = {"cameras": ("Camera_0", "Camera_9")} if name == "vkitti2" else {}
+    reader = get_reader(name)(tmp_path, **kw)
+    names = [s.name for s in reader.sequences()]
+    assert names and all("9999" not in n and "P099" not in n and "Camera_9" not in n for n in names)
+    skipped = [what.replace("\\", "/") for what, _ in reader.skipped]
+    assert any(what.endswith(EMPTY_SEQUENCE[name]) for what in skipped), skipped  # vkitti2: once per variation

@@ -113,6 +113,7 @@ class DynamicReplicaReader(Reader):
             for cam in self.cameras:
                 frames = groups[seq_name].get(cam)
                 if not frames:
+                    self.skip_input(f"{seq_name}/{cam}", "no annotated frame of this camera")
                     continue
                 partner_cam = {"left": "right", "right": "left"}.get(cam)
                 partner = groups[seq_name].get(partner_cam, {})

@@ -79,8 +79,14 @@ class KenBurns3DReader(Reader):
             ids = []
             for meta in sorted(scene.glob("*-meta.json")):
                 sample = meta.name[: -len("-meta.json")]
-                ids += [f"{sample}-{v}" for v in self.views if (scene / f"{sample}-{v}-image.png").exists()]
-            if ids:
+                for v in self.views:
+                    if (scene / f"{sample}-{v}-image.png").exists():
+                        ids.append(f"{sample}-{v}")
+                    else:
+                        self.skip_input(scene / f"{sample}-{v}-image.png", "view image missing")
+            if not ids:
+                self.skip_input(scene, "no sample with an image of the chosen views")
+            else:
                 seqs.append(SequenceRef(name=safe_name(scene.name), frame_ids=ids, video=False, extra={"dir": scene.name}))
         return seqs
 

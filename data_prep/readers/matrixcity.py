@@ -102,6 +102,7 @@ class MatrixCityReader(Reader):
             for block in sorted(p for p in (self.root / city / view / sub).iterdir() if p.is_dir()):
                 stems = [p.stem for p in block.glob("*.png") if p.stem.isdigit()]
                 if not stems:
+                    self.skip_input(block, "no numbered PNG frame")
                     continue
                 tf = self._transforms(block)
                 try:

@@ -75,7 +75,9 @@ class MVSSynthReader(Reader):
         seqs = []
         for d in self._sequence_dirs():
             frames = numbered_files(d / "images", r"(\d+)\.png")
-            if frames:
+            if not frames:
+                self.skip_input(d / "images", "no NNNN.png frame")
+            else:
                 digits = len(next(iter(frames.values()))) - len(".png")
                 seqs.append(SequenceRef(safe_name(d.name), list(frames), True, {"dir": str(d), "digits": digits}))
         return seqs

@@ -66,7 +66,9 @@ class SpringReader(Reader):
         seqs = []
         for d in self._sequence_dirs():
             frames = numbered_files(d / "frame_left", _FRAME)
-            if frames:
+            if not frames:
+                self.skip_input(d / "frame_left", "no frame_left_NNNN.png frame")
+            else:
                 width = len(next(iter(frames.values()))) - len("frame_left_.png")  # digits, e.g. 4
                 seqs.append(SequenceRef(safe_name(d.name), list(frames), True, {"dir": str(d), "digits": width}))
         return seqs

@@ -104,7 +104,9 @@ class Structured3DReader(Reader):
         seqs = []
         for name, folder in self._folders():
             ids = sorted(int(p.name) for p in folder.iterdir() if p.is_dir() and p.name.isdigit())
-            if ids:
+            if not ids:
+                self.skip_input(folder, "no numbered position folder")
+            else:
                 seqs.append(SequenceRef(safe_name(name), ids, False, {"dir": str(folder)}))
         return seqs
 

@@ -64,7 +64,9 @@ class SynthiaReader(Reader):
         for d in self._sequence_dirs():
             for omni in sorted(p.name for p in (d / "RGB" / self.stereo).iterdir() if p.is_dir()):
                 frames = numbered_files(d / "RGB" / self.stereo / omni, r"(\d+)\.png")
-                if frames:
+                if not frames:
+                    self.skip_input(d / "RGB" / self.stereo / omni, "no NNNNNN.png frame")
+                else:
                     digits = len(next(iter(frames.values()))) - len(".png")
                     extra = {"dir": str(d), "camera": f"{self.stereo}/{omni}", "digits": digits}
                     seqs.append(SequenceRef(safe_name(f"{d.name}/{self.stereo}/{omni}"), list(frames), True, extra))

@@ -71,7 +71,9 @@ class TartanAirReader(Reader):
         c = self.camera
         for t in self._trajectories():
             frames = numbered_files(t / f"image_{c}", rf"(\d+)_{c}\.png")
-            if frames:
+            if not frames:
+                self.skip_input(t / f"image_{c}", f"no NNNNNN_{c}.png frame")
+            else:
                 digits = len(next(iter(frames.values()))) - len(f"_{c}.png")
                 name = t.relative_to(self.root).as_posix()
                 seqs.append(SequenceRef(safe_name(name), list(frames), True, {"dir": str(t), "digits": digits}))

@@ -86,7 +86,9 @@ class VKITTI2Reader(Reader):
         for rel in self._variation_dirs():
             for cam in self.cameras:
                 frames = numbered_files(self._find(f"{rel}/frames/rgb/{cam}"), r"rgb_(\d+)\.jpg")
-                if frames:
+                if not frames:
+                    self.skip_input(f"{rel}/frames/rgb/{cam}", "no rgb_NNNNN.jpg frame")
+                else:
                     digits = len(next(iter(frames.values()))) - len("rgb_.jpg")
                     extra = {"rel": rel, "camera": cam, "digits": digits}
                     seqs.append(SequenceRef(safe_name(f"{rel}/{cam}"), list(frames), True, extra))
