@@ -279,6 +279,10 @@ def test_mvs_synth_picks_available_resolution(tmp_path):
     assert reader.options["resolution"] == "540" and len(reader.sequences()) == 2
     with pytest.raises(LayoutError, match="GTAV_1080"):
         get_reader("mvs_synth")(truth.root, resolution="1080").check_layout()
+    # --root pointing at a GTAV_<res> folder itself: the manifest records that folder's resolution
+    (truth.root / "GTAV_540").rename(truth.root / "GTAV_1080")
+    inner = get_reader("mvs_synth")(truth.root / "GTAV_1080")
+    assert inner.options["resolution"] == "1080" and len(inner.sequences()) == 2
 
 
 def test_build_cli_passes_reader_options(tmp_path, capsys):

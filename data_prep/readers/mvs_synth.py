@@ -52,10 +52,12 @@ class MVSSynthReader(Reader):
         if resolution == "auto":
             found = [r for r in ("720", "1080", "540") if (self.root / f"GTAV_{r}").is_dir()]
             resolution = found[0] if found else "720"
-        self.options["resolution"] = resolution  # the folder actually read, recorded in the manifest
         sub = self.root / f"GTAV_{resolution}"
         own = self.root.name.startswith("GTAV_") or (self.root / "num_images.json").exists()
         self.base = self.root if (own and not sub.is_dir()) else sub
+        if self.base == self.root and self.root.name.startswith("GTAV_"):  # --root is a GTAV_<res> folder
+            resolution = self.root.name[len("GTAV_"):]
+        self.options["resolution"] = resolution  # the folder actually read, recorded in the manifest
 
     def _sequence_dirs(self) -> list[Path]:
         if not self.base.is_dir():
