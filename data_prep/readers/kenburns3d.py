@@ -76,17 +76,17 @@ class KenBurns3DReader(Reader):
     def sequences(self) -> list[SequenceRef]:
         seqs = []
         for scene in self._scene_dirs():
-            ids = []
-            for meta in sorted(scene.glob("*-meta.json")):
+            ids, metas = [], sorted(scene.glob("*-meta.json"))
+            for meta in metas:
                 sample = meta.name[: -len("-meta.json")]
                 for v in self.views:
                     if (scene / f"{sample}-{v}-image.png").exists():
                         ids.append(f"{sample}-{v}")
                     else:
                         self.skip_input(scene / f"{sample}-{v}-image.png", "view image missing")
-            if not ids:
-                self.skip_input(scene, "no sample with an image of the chosen views")
-            else:
+            if not metas:
+                self.skip_input(scene, "no <sample>-meta.json")
+            if ids:
                 seqs.append(SequenceRef(name=safe_name(scene.name), frame_ids=ids, video=False, extra={"dir": scene.name}))
         return seqs
 

@@ -160,7 +160,7 @@ class _Filler:
     def __init__(self, out_size, priors: str, slots: WorkerSlots | None = None) -> None:
         self.out_size = tuple(out_size) if out_size is not None else None
         self.priors = priors
-        self.slots = slots  # a worker's reused shared storages (None: a fresh segment per batch)
+        self.slots = slots  # a worker's reused shared storages (None, and always in the main process: fresh)
         self.failures = 0
 
     def size(self, job: _Job) -> tuple[int, int]:
@@ -180,8 +180,7 @@ class _Filler:
         B = len(jobs)
         priors = self.wants_priors(jobs)
         worker = get_worker_info()
-        slots = self.slots if worker is not None else None
-        buf = BatchBuffer(B, T, *self.size(jobs[0]), priors=priors, shared=worker is not None, slots=slots)
+        buf = BatchBuffer(B, T, *self.size(jobs[0]), priors=priors, shared=worker is not None, slots=self.slots)
         b, queue = 0, list(reversed(jobs))
         while b < B:
             if not queue and next_job is None:
@@ -200,7 +199,7 @@ class _Filler:
             b += 1
         if b == 0:
             if buf.lease is not None:
-                slots.ledger.free(*buf.lease)
+                self.slots.ledger.free(*buf.lease)
             return None
         batch = buf.batch()
         if b < B:

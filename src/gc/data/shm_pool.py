@@ -19,8 +19,6 @@ discards the previous pass's unread batches, so nobody will read those slots.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import torch
 
@@ -98,8 +96,9 @@ def _span_bytes(t: torch.Tensor) -> int:
 def take_out(batch: dict, ledger: SlotLedger | None) -> dict:
     """In the main process: a batch with a ``lease`` no longer uses its slot (see the module docstring).
 
-    Tensors sharing the slot's storage are copied together (one copy of the bytes they use), keeping
-    their offsets, shapes and strides; the slot is then freed. Batches without a lease pass unchanged.
+    The batch's tensors are views of the slot's one storage (:class:`gcrafter.data.decode.BatchBuffer`):
+    they are copied together (one copy of the bytes they use), keeping their offsets, shapes and strides,
+    and the slot is freed. Batches without a lease pass unchanged.
     """
     lease = batch.pop("lease", None)
     if lease is None or ledger is None:
@@ -107,18 +106,13 @@ def take_out(batch: dict, ledger: SlotLedger | None) -> dict:
     tensors = {k: v for k, v in batch.items() if isinstance(v, torch.Tensor)}
     slot_storage = None
     if tensors and not all(t.is_pinned() for t in tensors.values()):
-        by_storage: dict[int, list[str]] = {}
+        slot_storage = next(iter(tensors.values())).untyped_storage()
+        used = max(_span_bytes(t) for t in tensors.values())
+        src = torch.empty(0, dtype=torch.uint8).set_(slot_storage)[:used]  # [used]
+        dst = torch.empty(used, dtype=torch.uint8)  # [used] private
+        np.copyto(dst.numpy(), src.numpy())  # one memcpy on this thread (torch's copy_ would wake its pool)
+        storage = dst.untyped_storage()
         for k, t in tensors.items():
-            by_storage.setdefault(t.untyped_storage().data_ptr(), []).append(k)
-        for keys in by_storage.values():
-            used = max(_span_bytes(tensors[k]) for k in keys)
-            slot_storage = tensors[keys[0]].untyped_storage()
-            src = torch.empty(0, dtype=torch.uint8).set_(slot_storage)[:used]  # [used]
-            dst = torch.empty(math.prod(src.shape), dtype=torch.uint8)  # [used] private
-            np.copyto(dst.numpy(), src.numpy())  # one memcpy on this thread (torch's copy_ would wake its pool)
-            storage = dst.untyped_storage()
-            for k in keys:
-                t = tensors[k]
-                batch[k] = torch.empty(0, dtype=t.dtype).set_(storage, t.storage_offset(), t.shape, t.stride())
+            batch[k] = torch.empty(0, dtype=t.dtype).set_(storage, t.storage_offset(), t.shape, t.stride())
     ledger.free(*lease, storage=slot_storage)
     return batch
