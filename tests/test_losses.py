@@ -8,6 +8,7 @@ import torch
 from gcrafter import losses
 from gcrafter.data.targets import make_targets
 from gcrafter.geometry import depth_to_points
+from gcrafter.models.edm import sample_log_normal_sigma
 
 
 def _batch(B=2, T=3, H=16, W=32, seed=0):
@@ -78,7 +79,7 @@ def test_identity_loss():
 
 def test_edm_loss_and_sigma_schedule():
     gen = torch.Generator().manual_seed(0)
-    sigma = losses.sample_log_normal_sigma(20000, generator=gen)
+    sigma = sample_log_normal_sigma(20000, generator=gen)
     assert sigma.log().mean().item() == pytest.approx(0.7, abs=0.05)
     assert sigma.log().std().item() == pytest.approx(1.6, abs=0.05)
     target = torch.randn(4, 3, 4, 8, 8)

@@ -7,7 +7,7 @@ import torch
 import torch.nn.functional as F
 
 from gcrafter.geometry import nf_from_points
-from gcrafter.pipeline.prior_post import (
+from gcrafter.models.prior_post import (
     PriorStatsAccumulator,
     apply_prior_stats,
     intrinsic_map_from_xy,

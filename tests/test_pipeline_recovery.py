@@ -8,10 +8,10 @@ import pytest
 import torch
 
 from gcrafter.geometry import depth_to_points, ray_uv
-from gcrafter.pipeline.recovery import (
+from gcrafter.models.pmap_recovery import (
     FocalAccumulator,
+    heads_to_points,
     intrinsics_from_nf,
-    kornia_grid,
     nf_maps,
     points_from_nf,
     pool_focal_fixed,
@@ -85,10 +85,26 @@ def test_recovery_matches_released_decode_point_map(fixed, projection, size):
     assert torch.equal(pts, rp)
 
 
-def test_kornia_grid_is_bit_exact():
+def test_ray_grid_is_the_released_kornia_grid_bit_for_bit():
     for H, W in [(4, 6), (37, 64), (576, 1024)]:
-        assert torch.equal(kornia_grid(H, W), create_meshgrid(H, W))
-        torch.testing.assert_close(kornia_grid(H, W)[0], ray_uv(H, W), rtol=0, atol=1e-6)
+        assert torch.equal(ray_uv(H, W), create_meshgrid(H, W)[0])
+        lin = torch.stack(torch.meshgrid(torch.linspace(-1, 1, H), torch.linspace(-1, 1, W), indexing="ij")[::-1], -1)
+        torch.testing.assert_close(ray_uv(H, W), lin, rtol=0, atol=1e-6)
+
+
+def test_validation_recovery_is_the_released_per_frame_decode():
+    imap, log_z, mask = _heads()
+    ref = ReleasedPipeline.__new__(ReleasedPipeline)
+    rp, rm = ref.decode_point_map(_Heads(imap, log_z, mask), torch.zeros(5, 4, 1, 1), chunk_size=5,
+                                  force_projection=True, force_fixed_focal=False, need_resize=False)
+    heads = torch.cat([imap, log_z, mask], dim=1)[None]  # [1, T, 3, h, w] as the decoder returns them
+    pts, valid = heads_to_points(heads, "decoupled", per_frame=True)
+    assert torch.equal(valid[0], rm)
+    assert torch.equal(pts[0, 1:], rp[1:])  # frame 0 has no valid pixel: validation takes its plain mean instead
+    fixed_pts, _ = heads_to_points(heads, "decoupled", per_frame=False)
+    rp_fixed, _ = ref.decode_point_map(_Heads(imap, log_z, mask), torch.zeros(5, 4, 1, 1), chunk_size=5,
+                                       force_projection=True, force_fixed_focal=True, need_resize=False)
+    assert torch.equal(fixed_pts[0], rp_fixed)
 
 
 def test_focal_pooling_modes():

@@ -1,4 +1,4 @@
-"""EDM preconditioning and Euler sampling against diffusers' EulerDiscreteScheduler configured as SVD-xt."""
+"""EDM preconditioning (training) against diffusers' EulerDiscreteScheduler configured as SVD-xt (sampling)."""
 
 from __future__ import annotations
 
@@ -10,35 +10,33 @@ from diffusers import EulerDiscreteScheduler
 
 from gcrafter.models.edm import (
     DETERM_TIMESTEP,
-    SVD_XT_SCHEDULER_CONFIG,
+    SVD_SIGMA_MAX,
     EDMDenoiser,
     c_in,
     c_noise,
     c_out,
     c_skip,
-    euler_sample,
-    init_noise_sigma,
-    karras_sigmas,
+    svd_scheduler,
 )
 
 
-def svd_scheduler(steps: int) -> EulerDiscreteScheduler:
-    sched = EulerDiscreteScheduler(**SVD_XT_SCHEDULER_CONFIG)
+def _scheduler(steps: int) -> EulerDiscreteScheduler:
+    sched = svd_scheduler()
     sched.set_timesteps(steps)
     return sched
 
 
 @pytest.mark.parametrize("steps", [1, 5, 25])
-def test_sigmas_timesteps_and_init_noise_match_the_scheduler(steps):
-    sched = svd_scheduler(steps)
-    sig = karras_sigmas(steps)
-    assert torch.equal(sig, sched.sigmas.float())
+def test_timesteps_are_c_noise_of_the_sigmas(steps):
+    sched = _scheduler(steps)
+    sig = sched.sigmas.float()
+    assert float(sig[0]) == pytest.approx(SVD_SIGMA_MAX) and float(sig[-1]) == 0.0
     torch.testing.assert_close(c_noise(sig[:-1]), sched.timesteps.float(), rtol=0, atol=1e-6)
-    assert math.isclose(init_noise_sigma(), float(sched.init_noise_sigma), rel_tol=1e-6)
+    assert math.isclose(math.sqrt(SVD_SIGMA_MAX**2 + 1), float(sched.init_noise_sigma), rel_tol=1e-6)
 
 
 def test_released_five_step_schedule():
-    sig = karras_sigmas(5)
+    sig = _scheduler(5).sigmas.float()
     torch.testing.assert_close(sig, torch.tensor([700.0, 134.85, 15.59, 0.678, 0.002, 0.0]), rtol=1e-3, atol=1e-4)
     torch.testing.assert_close(c_noise(sig[:-1]), torch.tensor([1.6378, 1.2260, 0.6867, -0.0971, -1.5537]),
                                rtol=0, atol=1e-4)
@@ -58,17 +56,18 @@ def test_scalings_are_edm_with_unit_sigma_data():
 
 def test_scale_model_input_and_step_match_diffusers():
     torch.manual_seed(0)
-    sched = svd_scheduler(5)
+    sched = _scheduler(5)
+    sigmas = sched.sigmas.float().clone()
     x = torch.randn(2, 3, 4, 8, 16) * sched.init_noise_sigma
     for i, t in enumerate(sched.timesteps):
-        s = karras_sigmas(5)[i]
+        s = sigmas[i]
         scaled = sched.scale_model_input(x, t)
         torch.testing.assert_close(scaled, x * c_in(s), rtol=1e-6, atol=1e-6)
         F = torch.randn_like(x)  # any model output
         out = sched.step(F, t, x)
         denoised = c_skip(s) * x + c_out(s) * F
         torch.testing.assert_close(out.pred_original_sample, denoised, rtol=1e-5, atol=1e-5)
-        nxt = x + (x - denoised) / s * (karras_sigmas(5)[i + 1] - s)
+        nxt = x + (x - denoised) / s * (sigmas[i + 1] - s)
         torch.testing.assert_close(out.prev_sample, nxt, rtol=1e-5, atol=1e-4)
         x = out.prev_sample
 
@@ -82,23 +81,31 @@ class _ToyNet(torch.nn.Module):
         return (out + 0.01 * encoder_hidden_states.mean(-1)[..., None, None, None],)
 
 
-def test_euler_sampler_matches_a_diffusers_loop():
+@pytest.mark.parametrize("guidance", [1.0, 1.5])
+def test_sampler_is_the_diffusers_loop_and_its_denoised_is_the_training_d(guidance):
     torch.manual_seed(0)
     net, B, shape = _ToyNet(), 2, (2, 3, 4, 4, 8)
     cond = torch.randn(2, 3, 4, 4, 8)
     emb, ids = torch.randn(2, 3, 8), torch.tensor([[7.0, 127.0, 0.02]] * B)
-    noise = torch.randn(shape)
-    # diffusers' SVD loop
-    sched = svd_scheduler(5)
-    x = noise * sched.init_noise_sigma
-    for t in sched.timesteps:
-        inp = torch.cat([sched.scale_model_input(x, t), cond], dim=2)
-        F = net(inp, t.expand(B), emb, ids)[0]
-        x = sched.step(F, t, x).prev_sample
-    # ours
     den = EDMDenoiser(net)
-    ours = euler_sample(lambda z, s: den(z, s, cond, emb, ids), shape, num_steps=5, noise=noise)
-    torch.testing.assert_close(ours, x, rtol=1e-4, atol=1e-4)
+    # diffusers' SVD loop (released diff_ppl.py), checking at each step that the scheduler's denoised sample is
+    # the training-time D(x; sigma) = c_skip x + c_out F(c_in x; c_noise)
+    sched = _scheduler(5)
+    x = torch.randn(shape, generator=torch.Generator().manual_seed(3)) * sched.init_noise_sigma
+    for i, t in enumerate(sched.timesteps):
+        scaled = sched.scale_model_input(x, t)
+        F = net(torch.cat([scaled, cond], dim=2), t.expand(B), emb, ids)[0]
+        if guidance > 1.0:
+            Fu = net(torch.cat([scaled, torch.zeros_like(cond)], dim=2), t.expand(B), torch.zeros_like(emb), ids)[0]
+            F = Fu + guidance * (F - Fu)
+        out = sched.step(F, t, x)
+        if guidance == 1.0:
+            torch.testing.assert_close(den(x, sched.sigmas[i].expand(B), cond, emb, ids), out.pred_original_sample,
+                                       rtol=1e-5, atol=1e-5)
+        x = out.prev_sample
+    ours = den.sample(shape, cond, emb, ids, num_steps=5, generator=torch.Generator().manual_seed(3),
+                      guidance_scale=guidance)
+    torch.testing.assert_close(ours, x, rtol=1e-5, atol=1e-5)
 
 
 def test_deterministic_pass_is_minus_f_at_the_released_timestep():

@@ -14,8 +14,8 @@ from data_prep.__main__ import main as data_prep_main
 from data_prep.shards.manifest import sha256_file
 from gcrafter.data.codec import decode_depth, decode_depth_png, member
 from gcrafter.data.decode import decode_window
+from gcrafter.models.prior_post import postprocess_prior
 from gcrafter.models.priors import from_stored
-from gcrafter.pipeline.prior_post import postprocess_prior
 
 
 @pytest.fixture(scope="module")

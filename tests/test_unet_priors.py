@@ -9,6 +9,7 @@ import types
 import pytest
 import torch
 
+from gcrafter.models.prior_post import postprocess_prior
 from gcrafter.models.priors import (
     FlatPrior,
     MoGePrior,
@@ -19,7 +20,6 @@ from gcrafter.models.priors import (
     prior_name,
     to_stored,
 )
-from gcrafter.pipeline.prior_post import postprocess_prior
 from tests.unet_fixtures import tiny_batch
 
 T, H, W = 3, 16, 32

@@ -9,8 +9,9 @@ import torch
 from diffusers.models.autoencoders.vae import DiagonalGaussianDistribution
 from safetensors.torch import save_file
 
+from gcrafter.geometry import ray_uv
 from gcrafter.models import PointMapVAE, load_svd_vae, representation_channels
-from gcrafter.models.pmap_recovery import heads_to_points, pooled_imap
+from gcrafter.models.pmap_recovery import heads_to_points, nf_maps, pool_focal_per_frame
 from tests.vae_fixtures import RELEASED_CONFIG_KEYS, TINY_PMAP_VAE, TINY_SVD, released_state_dict_keys
 
 RELEASED = {
@@ -177,12 +178,16 @@ def test_heads_to_points_pools_imap_over_predicted_valid_pixels():
     heads[:, 0, 2, :, :3] = -1.0
     points, mask = heads_to_points(heads)
     assert mask[0, 0, :, :3].logical_not().all() and mask[0, 1].all()
-    torch.testing.assert_close(pooled_imap(heads[:, :, 0], mask)[..., 0, 0], torch.tensor([[0.5, 0.5]]), atol=1e-3,
-                               rtol=0)
+    pooled = pool_focal_per_frame(nf_maps(heads[0, :, 0:1]), mask[0])  # [T, 2] = imap (W, H) / diag
+    torch.testing.assert_close(pooled, 0.5 * torch.tensor([[6.0, 4.0]] * 2) / 52**0.5, atol=1e-3, rtol=0)
+    torch.testing.assert_close(points[..., 0] / points[..., 2], pooled[None, :, None, None, 0] * ray_uv(4, 6)[..., 0])
     assert points.shape == (1, 2, 4, 6, 3)
     torch.testing.assert_close(points[..., 2], torch.ones(1, 2, 4, 6))  # log z = 0
-    # an all-invalid frame falls back to the plain mean instead of collapsing to 0
-    assert float(pooled_imap(torch.full((1, 4, 6), 0.7), torch.zeros(1, 4, 6, dtype=torch.bool))) == pytest.approx(0.7)
+    # an all-invalid frame falls back to the plain mean instead of collapsing to 0 (validation)
+    empty = torch.zeros(1, 4, 6, dtype=torch.bool)
+    nf = nf_maps(torch.full((1, 1, 4, 6), 0.7))
+    torch.testing.assert_close(pool_focal_per_frame(nf, empty, empty_mean=True), nf.mean(dim=(-1, -2)))
+    assert float(pool_focal_per_frame(nf, empty).abs().max()) == 0.0
 
 
 def test_load_svd_vae_tiny_and_local_folder(tmp_path):

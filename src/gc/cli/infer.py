@@ -28,6 +28,7 @@ import numpy as np
 import torch
 
 from gcrafter.export import StreamingNpzWriter, npz_is_complete, write_disparity_video, write_ply
+from gcrafter.models.pmap_recovery import intrinsics_from_nf
 from gcrafter.pipeline import (
     GeometryCrafterPipeline,
     InferenceOptions,
@@ -35,7 +36,6 @@ from gcrafter.pipeline import (
     open_source,
     processing_size,
 )
-from gcrafter.pipeline.recovery import intrinsics_from_nf
 from gcrafter.pipeline.resize import upsample_results
 from gcrafter.pipeline.sources import DownsampledSource, FrameSource
 from gcrafter.pipeline.tiny import write_tiny_components

@@ -32,6 +32,7 @@ from .representation import (
     imap_to_nf,
     nf_from_points,
     nf_to_imap,
+    nf_to_points,
     points_to_cuboid,
     points_to_decoupled,
     ray_uv,

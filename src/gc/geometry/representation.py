@@ -1,7 +1,6 @@
 """Point-map representations: cuboid ``[x/z, y/z, log z]`` and decoupled ``[imap, log z]``.
 
-Released ray convention (DESIGN.md): ``u = linspace(-1, 1, W)``, ``v = linspace(-1, 1, H)`` over pixel
-centres; ``x/z = nfx * u``, ``y/z = nfy * v`` with ``nfx = imap * W / D``, ``nfy = imap * H / D`` and
+Released ray convention (DESIGN.md): ``u``, ``v`` in [-1, 1] over pixel centres (:func:`ray_uv`, kornia's grid); ``x/z = nfx * u``, ``y/z = nfy * v`` with ``nfx = imap * W / D``, ``nfy = imap * H / D`` and
 ``D = sqrt(W^2 + H^2)``; ``imap = D / (2 f)`` (constant per frame, the paper's theta_diag);
 ``z = exp(min(log z, 10))``. The principal point is assumed centred.
 """
@@ -19,6 +18,7 @@ __all__ = [
     "imap_from_intrinsics",
     "imap_to_nf",
     "nf_from_points",
+    "nf_to_points",
     "nf_to_imap",
     "points_to_cuboid",
     "points_to_decoupled",
@@ -30,13 +30,18 @@ LOG_Z_MAX = 10.0  # log-depth clamp of the released decoder, for numerical stabi
 
 
 def ray_uv(height: int, width: int, device=None, dtype=torch.float32) -> torch.Tensor:
-    """Normalised pixel-centre coordinates ``[H, W, 2]`` = ``(u, v)``, each ``linspace(-1, 1)``."""
-    v, u = torch.meshgrid(
-        torch.linspace(-1.0, 1.0, height, device=device, dtype=dtype),
-        torch.linspace(-1.0, 1.0, width, device=device, dtype=dtype),
-        indexing="ij",
-    )
-    return torch.stack([u, v], dim=-1)  # [H, W, 2]
+    """Normalised pixel-centre coordinates ``[H, W, 2]`` = ``(u, v)``, each running from -1 to 1.
+
+    The float operations of kornia 0.7's ``create_meshgrid(H, W, normalized_coordinates=True)``
+    (``(linspace(0, W-1, W) / (W-1) - 0.5) * 2``), which the released code uses, so the grid is theirs bit for
+    bit; a single row or column sits at 0.
+    """
+    u = torch.linspace(0, width - 1, width, device=device, dtype=dtype)  # [W]
+    v = torch.linspace(0, height - 1, height, device=device, dtype=dtype)  # [H]
+    u = (u / (width - 1) - 0.5) * 2 if width > 1 else u * 0.0
+    v = (v / (height - 1) - 0.5) * 2 if height > 1 else v * 0.0
+    vv, uu = torch.meshgrid(v, u, indexing="ij")  # [H, W] each
+    return torch.stack([uu, vv], dim=-1)  # [H, W, 2]
 
 
 def safe_log_depth(depth: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
@@ -60,7 +65,7 @@ def imap_from_intrinsics(K: torch.Tensor, height: int, width: int) -> torch.Tens
 def imap_to_nf(imap: torch.Tensor, height: int, width: int) -> tuple[torch.Tensor, torch.Tensor]:
     """``imap`` (any shape) -> ``(nfx, nfy)`` of an ``H x W`` image, released convention."""
     diag = math.sqrt(width**2 + height**2)
-    return imap * (width / diag), imap * (height / diag)
+    return imap * width / diag, imap * height / diag
 
 
 def nf_to_imap(nfx: torch.Tensor, nfy: torch.Tensor) -> torch.Tensor:
@@ -124,6 +129,13 @@ def decoupled_to_points(imap: torch.Tensor, log_z: torch.Tensor) -> torch.Tensor
     """``imap [..., H, W]`` (per-pixel or broadcast) and ``log z [..., H, W]`` -> points ``[..., H, W, 3]``."""
     H, W = log_z.shape[-2:]
     nfx, nfy = imap_to_nf(imap, H, W)
+    return nf_to_points(nfx, nfy, log_z)
+
+
+def nf_to_points(nfx: torch.Tensor, nfy: torch.Tensor, log_z: torch.Tensor) -> torch.Tensor:
+    """``(nfx, nfy)`` (``[..., H, W]`` per pixel or broadcastable) and ``log z [..., H, W]`` -> points
+    ``[..., H, W, 3]``: ``x = nfx u z``, ``y = nfy v z``, ``z = exp(min(log z, 10))`` (released operation order)."""
+    H, W = log_z.shape[-2:]
     uv = ray_uv(H, W, log_z.device, log_z.dtype)  # [H, W, 2]
     z = torch.exp(log_z.clamp_max(LOG_Z_MAX))  # [..., H, W]
     x = nfx * uv[..., 0] * z

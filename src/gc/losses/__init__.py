@@ -1,18 +1,16 @@
 """Losses; each returns ``(loss, metrics)`` with metric names ``<prefix>/<term>``."""
 
-from .edm import edm_loss, edm_weight, sample_log_normal_sigma
+from .edm import edm_loss
 from .pointmap import identity_loss, mask_loss, multiscale_depth_loss, normal_loss, recon_loss
 from .vae_objective import VAEObjective, pmap_to_points
 
 __all__ = [
     "edm_loss",
-    "edm_weight",
     "identity_loss",
     "mask_loss",
     "multiscale_depth_loss",
     "normal_loss",
     "recon_loss",
-    "sample_log_normal_sigma",
     "VAEObjective",
     "pmap_to_points",
 ]

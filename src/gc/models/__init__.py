@@ -1,6 +1,6 @@
 """Networks (plain nn.Modules): point-map VAE, SVD VAE loader, UNet wrapper, EDM preconditioning, priors."""
 
-from .edm import EDMDenoiser, euler_sample, karras_sigmas
+from .edm import EDMDenoiser, svd_scheduler
 from .point_map_vae import PointMapVAE, representation_channels
 from .priors import GeometryPrior, get_prior
 from .svd_vae import TINY_SVD_VAE_CONFIG, load_svd_vae

@@ -1,4 +1,5 @@
-"""EDM preconditioning with ``sigma_data = 1`` in the v-prediction form of SVD's scheduler, and its Euler sampler.
+"""EDM with ``sigma_data = 1`` in the v-prediction form of SVD's scheduler: noise levels, loss weight,
+preconditioning, the deterministic one-step and the sampler step (training, validation and inference).
 
 SVD's ``EulerDiscreteScheduler`` (v_prediction, continuous timesteps, Karras sigmas in [0.002, 700]) is EDM
 (Karras et al. 2022) with ``sigma_data = 1``::
@@ -9,25 +10,26 @@ SVD's ``EulerDiscreteScheduler`` (v_prediction, continuous timesteps, Karras sig
     c_noise = 0.25 * ln(sigma)             (the UNet's timestep)
     D(x; sigma) = c_skip * x + c_out * F(c_in * x; c_noise)
 
+Training draws ``log sigma ~ N(0.7, 1.6^2)`` and weighs the error by ``lambda(sigma) = (sigma^2 + 1) / sigma^2``;
+sampling (validation and inference) runs diffusers' scheduler (:func:`svd_scheduler`, :meth:`EDMDenoiser.step`).
 The deterministic variant feeds the prior latent in place of the noisy latent (not c_in-scaled) at
 ``timestep = 1.6378`` (the released literal, c_noise(700) rounded) and reads ``D = -F`` (the ``sigma -> inf``
 limit: c_skip -> 0, c_out -> -1).
-Plain torch; no Lightning, no diffusers scheduler needed at run time (the tests compare against it).
 """
 
 from __future__ import annotations
 
-import math
-from collections.abc import Callable
-
 import torch
+from diffusers import EulerDiscreteScheduler
+from diffusers.utils.torch_utils import randn_tensor
 from torch import nn
 
 __all__ = [
     "DETERM_SIGMA",
     "DETERM_TIMESTEP",
     "EDMDenoiser",
-    "SVD_RHO",
+    "P_MEAN",
+    "P_STD",
     "SVD_SIGMA_MAX",
     "SVD_SIGMA_MIN",
     "SVD_XT_SCHEDULER_CONFIG",
@@ -35,15 +37,15 @@ __all__ = [
     "c_noise",
     "c_out",
     "c_skip",
-    "euler_sample",
-    "init_noise_sigma",
-    "karras_sigmas",
+    "edm_weight",
+    "sample_log_normal_sigma",
+    "svd_scheduler",
 ]
 
 SVD_SIGMA_MIN = 0.002
 SVD_SIGMA_MAX = 700.0
-SVD_RHO = 7.0
 DETERM_SIGMA = SVD_SIGMA_MAX
+P_MEAN, P_STD = 0.7, 1.6  # training noise levels: log sigma ~ N(P_MEAN, P_STD^2)
 # stabilityai/stable-video-diffusion-img2vid-xt scheduler/scheduler_config.json (diffusers EulerDiscreteScheduler).
 SVD_XT_SCHEDULER_CONFIG = {
     "beta_end": 0.012,
@@ -62,6 +64,24 @@ SVD_XT_SCHEDULER_CONFIG = {
 }
 # The released deterministic timestep, the literal 1.6378 of determ_ppl.py (= c_noise(700) = 1.63777 rounded).
 DETERM_TIMESTEP = 1.6378
+
+
+def svd_scheduler() -> EulerDiscreteScheduler:
+    """SVD-xt's sampler: diffusers' ``EulerDiscreteScheduler`` with :data:`SVD_XT_SCHEDULER_CONFIG`."""
+    return EulerDiscreteScheduler(**SVD_XT_SCHEDULER_CONFIG)
+
+
+def sample_log_normal_sigma(
+    n: int, p_mean: float = P_MEAN, p_std: float = P_STD, generator: torch.Generator | None = None, device=None
+) -> torch.Tensor:
+    """``n`` training noise levels ``[n]`` with ``log sigma ~ N(p_mean, p_std^2)``."""
+    normal = torch.randn(n, generator=generator, device=generator.device if generator is not None else device)
+    return torch.exp(p_mean + p_std * normal).to(device)
+
+
+def edm_weight(sigma: torch.Tensor, sigma_data: float = 1.0) -> torch.Tensor:
+    """Loss weight ``lambda(sigma) = (sigma^2 + sigma_data^2) / (sigma * sigma_data)^2`` (same shape as ``sigma``)."""
+    return (sigma**2 + sigma_data**2) / (sigma * sigma_data) ** 2
 
 
 def _sigma(sigma: torch.Tensor | float) -> torch.Tensor:
@@ -89,34 +109,6 @@ def c_out(sigma: torch.Tensor | float) -> torch.Tensor:
 def c_noise(sigma: torch.Tensor | float) -> torch.Tensor:
     """UNet timestep ``0.25 * ln(sigma)``."""
     return 0.25 * torch.log(_sigma(sigma))
-
-
-def karras_sigmas(
-    num_steps: int,
-    sigma_min: float = SVD_SIGMA_MIN,
-    sigma_max: float = SVD_SIGMA_MAX,
-    rho: float = SVD_RHO,
-    append_zero: bool = True,
-    device=None,
-) -> torch.Tensor:
-    """Karras et al. noise levels ``[num_steps (+1)]``, float32, decreasing, with a final 0 (SVD-xt's schedule).
-
-    Computed in float64 and rounded to float32 as diffusers does: 5 steps give
-    ``[700, 134.85, 15.59, 0.678, 0.002, 0]``.
-    """
-    if num_steps < 1:
-        raise ValueError(f"karras_sigmas: num_steps must be >= 1, got {num_steps}")
-    ramp = torch.linspace(0.0, 1.0, num_steps, dtype=torch.float64)
-    lo, hi = sigma_min ** (1.0 / rho), sigma_max ** (1.0 / rho)
-    sigmas = (hi + ramp * (lo - hi)) ** rho  # [num_steps]
-    if append_zero:
-        sigmas = torch.cat([sigmas, sigmas.new_zeros(1)])  # [num_steps + 1]
-    return sigmas.to(device=device, dtype=torch.float32)
-
-
-def init_noise_sigma(sigma_max: float = SVD_SIGMA_MAX) -> float:
-    """Std of the initial noise, ``sqrt(sigma_max^2 + 1)`` (diffusers' value for SVD's "leading" spacing)."""
-    return math.sqrt(sigma_max**2 + 1.0)
 
 
 def _bcast(v: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
@@ -178,32 +170,45 @@ class EDMDenoiser(nn.Module):
         t = torch.full((inp.shape[0],), DETERM_TIMESTEP, device=inp.device, dtype=torch.float32)  # [B]
         return -self.model_output(inp, t, encoder_hidden_states, added_time_ids)
 
+    def step(
+        self,
+        scheduler: EulerDiscreteScheduler,
+        latents: torch.Tensor,
+        timestep: torch.Tensor,
+        cond: torch.Tensor,
+        encoder_hidden_states: torch.Tensor,
+        added_time_ids: torch.Tensor,
+        guidance_scale: float = 1.0,
+    ) -> torch.Tensor:
+        """One Euler step of ``scheduler`` at ``timestep`` (one of its ``timesteps``): ``latents [B, T, 4, h, w]``
+        -> the next ``[B, T, 4, h, w]``. ``F`` sees ``[c_in x, cond]``; with ``guidance_scale > 1`` classifier-free
+        guidance against zero conditioning and zero embeddings (released ``diff_ppl.py``)."""
+        scaled = scheduler.scale_model_input(latents, timestep)  # [B, T, 4, h, w]
+        F = self.model_output(torch.cat([scaled, cond.to(scaled.dtype)], dim=2), timestep, encoder_hidden_states,
+                              added_time_ids)
+        if guidance_scale > 1.0:
+            uncond = torch.cat([scaled, torch.zeros_like(cond, dtype=scaled.dtype)], dim=2)
+            Fu = self.model_output(uncond, timestep, torch.zeros_like(encoder_hidden_states), added_time_ids)
+            F = Fu + guidance_scale * (F - Fu)
+        return scheduler.step(F, timestep, latents).prev_sample
 
-@torch.no_grad()
-def euler_sample(
-    denoise: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
-    shape: tuple[int, ...],
-    num_steps: int = 5,
-    sigmas: torch.Tensor | None = None,
-    generator: torch.Generator | None = None,
-    noise: torch.Tensor | None = None,
-    device=None,
-    dtype=torch.float32,
-) -> torch.Tensor:
-    """Deterministic Euler ODE sampling (no churn), the update of diffusers' ``EulerDiscreteScheduler.step``.
-
-    ``denoise(x [B, ...], sigma [B]) -> D(x; sigma)``; starts from ``noise * sqrt(sigma_max^2 + 1)`` (``noise``
-    standard normal of ``shape``, drawn from ``generator`` if not given) and takes
-    ``x <- x + (x - D) / sigma_i * (sigma_{i+1} - sigma_i)`` over :func:`karras_sigmas` (or ``sigmas``, ending in 0).
-    Returns the final sample ``shape``.
-    """
-    sigmas = karras_sigmas(num_steps, device=device) if sigmas is None else sigmas.to(device=device, dtype=torch.float32)
-    if noise is None:
-        gen_device = generator.device if generator is not None else device
-        noise = torch.randn(shape, generator=generator, device=gen_device, dtype=torch.float32).to(device)
-    x = noise.to(device=device, dtype=torch.float32) * init_noise_sigma(float(sigmas[0]))
-    for i in range(len(sigmas) - 1):
-        s, s_next = sigmas[i], sigmas[i + 1]
-        denoised = denoise(x.to(dtype), s.expand(x.shape[0])).to(torch.float32)
-        x = x + (x - denoised) / s * (s_next - s)
-    return x.to(dtype)
+    @torch.no_grad()
+    def sample(
+        self,
+        shape: tuple[int, ...],
+        cond: torch.Tensor,
+        encoder_hidden_states: torch.Tensor,
+        added_time_ids: torch.Tensor,
+        num_steps: int = 5,
+        generator: torch.Generator | None = None,
+        guidance_scale: float = 1.0,
+    ) -> torch.Tensor:
+        """Euler sampling of ``shape [B, T, 4, h, w]`` over SVD-xt's ``num_steps`` Karras sigmas, from standard
+        noise (``generator``) scaled by the scheduler's ``init_noise_sigma``, in ``cond``'s dtype."""
+        scheduler = svd_scheduler()
+        scheduler.set_timesteps(num_steps, device=cond.device)
+        noise = randn_tensor(shape, generator=generator, device=cond.device, dtype=cond.dtype)  # [B, T, 4, h, w]
+        latents = noise * scheduler.init_noise_sigma
+        for t in scheduler.timesteps:
+            latents = self.step(scheduler, latents, t, cond, encoder_hidden_states, added_time_ids, guidance_scale)
+        return latents

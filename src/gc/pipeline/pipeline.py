@@ -2,15 +2,15 @@
 
 Stages (released ``determ_ppl.py`` / ``diff_ppl.py``):
 
-1. per-frame prior at the input resolution, post-processed with whole-video statistics (:mod:`.prior_post`),
-   then resized to the processing size;
+1. per-frame prior at the input resolution, post-processed with whole-video statistics
+   (:mod:`gcrafter.models.prior_post`), then resized to the processing size;
 2. frames resized (bicubic + antialias) to the processing size, in [-1, 1]: per-frame CLIP embeddings, SVD video
    latents (unscaled) and prior latents (scaled), all in chunks of ``decode_chunk_size`` frames;
 3. the UNet over windows of ``window_size`` frames overlapping by ``overlap`` (:mod:`.stitching`): one pass for
    ``determ`` (``-F(cat[prior, video]; 1.6378)``), Euler sampling for ``diff`` (rotated shared noise, overlap
    re-noised from the previous window at the first step), overlap latents blended linearly;
 4. point-map VAE decoding in chunks of ``decode_chunk_size`` frames (each a temporal clip), resized back to the
-   input size, focal pooled per video or per frame (:mod:`.recovery`).
+   input size, focal pooled per video or per frame (:mod:`gcrafter.models.pmap_recovery`).
 
 Memory is bounded by one window: frames are read in chunks, conditioning is computed for the frames a window
 needs and dropped when no later window needs them, and final latents are decoded as soon as the next window can
@@ -34,19 +34,8 @@ from diffusers.utils.torch_utils import randn_tensor
 from tqdm.auto import tqdm
 
 from gcrafter.models.conditioning import added_time_ids, encode_point_map, encode_video_latents
-from gcrafter.models.edm import DETERM_TIMESTEP
-
-from .components import Components, load_components
-from .prior_post import (
-    PriorStats,
-    PriorStatsAccumulator,
-    apply_prior_stats,
-    prior_stats_whole,
-    resize_prior_maps,
-    sanitize_prior,
-)
-from .profiling import StageTimer
-from .recovery import (
+from gcrafter.models.edm import EDMDenoiser
+from gcrafter.models.pmap_recovery import (
     FocalAccumulator,
     nf_maps,
     points_from_nf,
@@ -54,6 +43,17 @@ from .recovery import (
     pool_focal_per_frame,
     resize_decoded,
 )
+from gcrafter.models.prior_post import (
+    PriorStats,
+    PriorStatsAccumulator,
+    apply_prior_stats,
+    prior_stats_whole,
+    resize_prior_maps,
+    sanitize_prior,
+)
+
+from .components import Components, load_components
+from .profiling import StageTimer
 from .resize import resize_video
 from .sources import FrameSource, TensorSource
 from .stitching import LatentStitcher, WindowPlan, plan_windows, renoise_overlap, rotate_noise
@@ -153,6 +153,11 @@ class GeometryCrafterPipeline:
         dev = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
         dt = dtype or (torch.float16 if dev.type == "cuda" else torch.float32)
         return cls(load_components(model_dir, svd_dir, variant), dev, dt)
+
+    @property
+    def denoiser(self) -> EDMDenoiser:
+        """The EDM steps (deterministic pass, sampler step) around ``self.unet`` (a view of it, not a copy)."""
+        return EDMDenoiser(self.unet)
 
     @property
     def vae_scale_factor(self) -> int:
@@ -342,19 +347,13 @@ class _Run:
 
     def denoise(self, latents, vlat, plat, emb, ids, prev: torch.Tensor | None, overlap: int) -> torch.Tensor:
         """Released Euler loop of one window (``diff``); ``latents`` is the window's scaled initial noise."""
-        p, sch, g = self.p, self.p.scheduler, self.opts.guidance_scale
+        p, sch, den = self.p, self.p.scheduler, self.p.denoiser
+        cond = torch.cat([vlat, plat], dim=2)  # [1, n, 8, h', w']
         sch.set_timesteps(self.opts.num_inference_steps, device=p.device)
         for i, t in enumerate(sch.timesteps):
             if prev is not None and i == 0:
                 latents[:, :overlap] = renoise_overlap(latents[:, :overlap], prev, sch.init_noise_sigma, sch.sigmas[i])
-            x = torch.cat([sch.scale_model_input(latents, t), vlat, plat], dim=2)  # [1, n, 12, h', w']
-            pred = p.unet(x, t, encoder_hidden_states=emb, added_time_ids=ids, return_dict=False)[0]
-            if g > 1.0:
-                xu = sch.scale_model_input(latents, t)
-                xu = torch.cat([xu, torch.zeros_like(xu), torch.zeros_like(xu)], dim=2)
-                pu = p.unet(xu, t, encoder_hidden_states=torch.zeros_like(emb), added_time_ids=ids, return_dict=False)[0]
-                pred = pu + g * (pred - pu)
-            latents = sch.step(pred, t, latents).prev_sample
+            latents = den.step(sch, latents, t, cond, emb, ids, self.opts.guidance_scale)
         return latents
 
     # -- decoding ------------------------------------------------------------------------------------------
@@ -431,9 +430,7 @@ class _Run:
                     prev = stitcher.tail(ov).to(p.device) if k > 0 and ov > 0 else None
                     lat = self.denoise(window_noise, vlat, plat, emb, ids, prev, ov)
                 else:
-                    x = torch.cat([plat, vlat], dim=2)  # [1, n, 8, h', w']
-                    lat = p.unet(x, DETERM_TIMESTEP, encoder_hidden_states=emb, added_time_ids=ids,
-                                 return_dict=False)[0] * -1  # c_out = -1
+                    lat = p.denoiser.deterministic(plat, vlat, emb, ids)  # -F(cat[prior, video]; 1.6378)
             stitcher.add(lat.to(self.work))
             release(plan.spans[k + 1][0] if k + 1 < len(plan.spans) else e)
             unet_bar.update(1)

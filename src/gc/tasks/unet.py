@@ -5,8 +5,9 @@ EDM objective (paper eq. unet_loss): ``log sigma ~ N(0.7, 1.6^2)``, ``z_t = z_pm
 ``lambda(sigma) = (sigma^2 + 1) / sigma^2``, ``D = c_skip z_t + c_out F([c_in z_t, z_video, z_prior]; c_noise)``.
 The deterministic variant has the same target: ``D = -F([z_prior, z_video]; 1.6378)`` (EDM at sigma = 700,
 so its weight is lambda(700) = 1 + 2e-6). Validation samples with 5 Euler steps over SVD's Karras sigmas
-(diff) or the one-shot pass (determ), decodes with the point-map VAE and logs ``val/rel_p``, ``val/delta_p``,
-``val/rel_d``, ``val/delta_d``. Networks: :mod:`gcrafter.tasks.unet_build`; inputs: :mod:`gcrafter.tasks.unet_inputs`.
+(diff; diffusers' scheduler, as at inference) or the one-shot pass (determ), decodes with the point-map VAE
+(:mod:`gcrafter.models.pmap_recovery`, as at inference) and logs ``val/rel_p``, ``val/delta_p``, ``val/rel_d``,
+``val/delta_d``. Networks: :mod:`gcrafter.tasks.unet_build`; inputs: :mod:`gcrafter.tasks.unet_inputs`.
 """
 
 from __future__ import annotations
@@ -18,10 +19,10 @@ from pathlib import Path
 import torch
 
 from gcrafter.data.targets import make_targets
-from gcrafter.losses import edm_loss, sample_log_normal_sigma
+from gcrafter.losses import edm_loss
 from gcrafter.metrics import PointMapMetrics
 from gcrafter.models.conditioning import added_time_ids, latent_scaling_factor
-from gcrafter.models.edm import DETERM_SIGMA, EDMDenoiser, euler_sample, karras_sigmas
+from gcrafter.models.edm import DETERM_SIGMA, EDMDenoiser, sample_log_normal_sigma
 from gcrafter.models.pmap_recovery import heads_to_points
 from gcrafter.models.priors import prior_name
 from gcrafter.models.unet import temporal_parameters
@@ -150,12 +151,16 @@ class UNetTask(TrainTask):
     def _prior_or_zeros(self, inputs: UNetInputs) -> torch.Tensor:
         return inputs.prior_latents if inputs.prior_latents is not None else torch.zeros_like(inputs.video_latents)
 
+    @staticmethod
+    def _condition(inputs: UNetInputs) -> torch.Tensor:
+        """Channel conditioning of the diffusion UNet: video latents, then prior latents ``[B, T, 4 or 8, h, w]``."""
+        if inputs.prior_latents is None:
+            return inputs.video_latents
+        return torch.cat([inputs.video_latents, inputs.prior_latents], dim=2)  # [B, T, 8, h, w]
+
     def denoise(self, x: torch.Tensor, sigma: torch.Tensor, inputs: UNetInputs) -> torch.Tensor:
         """Diffusion ``D(x; sigma)`` with the video (and prior) latents as channel conditioning."""
-        cond = inputs.video_latents
-        if inputs.prior_latents is not None:
-            cond = torch.cat([cond, inputs.prior_latents], dim=2)  # [B, T, 8, h, w]
-        return self.denoiser(x, sigma, cond, inputs.embeddings, self._time_ids(inputs))
+        return self.denoiser(x, sigma, self._condition(inputs), inputs.embeddings, self._time_ids(inputs))
 
     def predict_deterministic(self, inputs: UNetInputs) -> torch.Tensor:
         return self.denoiser.deterministic(self._prior_or_zeros(inputs), inputs.video_latents, inputs.embeddings,
@@ -179,12 +184,11 @@ class UNetTask(TrainTask):
 
     @torch.no_grad()
     def sample(self, inputs: UNetInputs, generator: torch.Generator | None = None) -> torch.Tensor:
-        """Predicted scaled latents ``[B, T, 4, h, w]``: 5-step Euler (diff) or the one-shot pass (determ)."""
+        """Predicted scaled latents ``[B, T, 4, h, w]``: 5-step Euler (diff, diffusers' scheduler as at inference) or the one-shot pass (determ)."""
         if self.variant == "determ":
             return self.predict_deterministic(inputs).float()
-        sigmas = karras_sigmas(self.val_steps, device=inputs.target.device)
-        return euler_sample(lambda x, s: self.denoise(x, s, inputs), tuple(inputs.target.shape), sigmas=sigmas,
-                            generator=generator, device=inputs.target.device)
+        return self.denoiser.sample(tuple(inputs.target.shape), self._condition(inputs).float(), inputs.embeddings,
+                                    self._time_ids(inputs), self.val_steps, generator)
 
     @torch.no_grad()
     def decode(self, latents: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

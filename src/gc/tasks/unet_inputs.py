@@ -3,7 +3,7 @@
 The prior of a clip comes from the shard (``prior_depth``, ``prior_mask``, ``prior_nf``, written by
 ``data_prep prior``) when the batch has it and ``use_stored`` is on, else from the configured prior, run online
 on the clip (the ``synthetic`` prior reads the ground truth). Either way it goes through the released
-``produce_priors`` post-processing (:func:`gcrafter.pipeline.prior_post.postprocess_prior`: whole-clip depth
+``produce_priors`` post-processing (:func:`gcrafter.models.prior_post.postprocess_prior`: whole-clip depth
 normalisation, robust disparity range, released intrinsic fit) and the point-map VAE encoder.
 """
 
@@ -16,8 +16,8 @@ import torch
 from torch import nn
 
 from gcrafter.models.conditioning import ClipFrameEncoder, encode_point_map, encode_video_latents
+from gcrafter.models.prior_post import postprocess_prior, sanitize_prior
 from gcrafter.models.priors import from_stored
-from gcrafter.pipeline.prior_post import postprocess_prior, sanitize_prior
 
 __all__ = ["UNetInputs", "clip_prior_points", "make_unet_inputs"]
 

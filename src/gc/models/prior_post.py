@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
-from .recovery import kornia_grid
+from gcrafter.geometry import ray_uv
 
 __all__ = [
     "PriorMaps",
@@ -105,7 +105,7 @@ def intrinsic_map_from_xy(xy: torch.Tensor) -> torch.Tensor:
     H, W = xy.shape[-3], xy.shape[-2]
     if H % 2 or W % 2:
         raise ValueError(f"intrinsic_map_from_xy: the prior's height and width must be even, got {H}x{W}")
-    grid = kornia_grid(H, W, xy.device, xy.dtype)[0].expand_as(xy)  # [T, H, W, 2]
+    grid = ray_uv(H, W, xy.device, xy.dtype).expand_as(xy)  # [T, H, W, 2]
     nc = xy.mean(dim=-2).mean(dim=-2)  # [T, 2]
     nc_map = nc[..., None, None, :].expand_as(xy)
     nf = ((xy - nc_map) / grid).mean(dim=-2).mean(dim=-2)  # [T, 2]
