@@ -33,16 +33,13 @@ import time
 import torch
 
 from gcrafter.models.edm import EDMDenoiser
-from gcrafter.models.unet import (
-    UNetSpatioTemporalConditionModelVid2vid,
-    temporal_parameters,
-    tiny_unet_config,
-)
+from gcrafter.models.tiny import unet_config
+from gcrafter.models.unet import UNetSpatioTemporalConditionModelVid2vid, temporal_parameters
 
 
 def build(device: str, checkpointing: bool) -> tuple[EDMDenoiser, torch.optim.Optimizer]:
     torch.manual_seed(0)
-    unet = UNetSpatioTemporalConditionModelVid2vid(**tiny_unet_config(12)).to(device)
+    unet = UNetSpatioTemporalConditionModelVid2vid(**unet_config(12)).to(device)
     unet.requires_grad_(False)
     params = [p for _, p in temporal_parameters(unet)]
     for p in params:

@@ -31,13 +31,11 @@ from pathlib import Path
 
 import torch
 
-from gcrafter.models.svd_vae import SVD_XT_VAE_CONFIG, TINY_SVD_VAE_CONFIG
+from gcrafter.models.svd_vae import SVD_XT_VAE_CONFIG
+from gcrafter.models.tiny import TINY_PMAP_VAE, TINY_SVD_VAE
 
-TINY_SVD = {"dir": None, "tiny_vae": dict(TINY_SVD_VAE_CONFIG)}
-TINY_PMAP = {"in_channels": 4, "latent_channels": 4, "enc_down_block_types": ["DownEncoderBlock2D"] * 2,
-             "enc_block_out_channels": [32, 64], "enc_layers_per_block": 1, "dec_block_out_channels": [64, 64],
-             "dec_layers_per_block": 2, "out_channels": [1, 1, 1], "mid_block_add_attention": True,
-             "offset_scale_factor": 0.1}
+TINY_SVD = {"dir": None, "tiny_vae": dict(TINY_SVD_VAE)}
+TINY_PMAP = dict(TINY_PMAP_VAE)
 RELEASED_PMAP = {**TINY_PMAP, "enc_down_block_types": ["DownEncoderBlock2D"] * 4,
                  "enc_block_out_channels": [128, 256, 512, 512], "enc_layers_per_block": 2,
                  "dec_block_out_channels": [128, 256, 512, 512], "dec_layers_per_block": 2}

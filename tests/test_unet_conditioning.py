@@ -16,18 +16,19 @@ from gcrafter.models.conditioning import (
     encode_point_map,
     encode_video_latents,
 )
-from gcrafter.models.unet import UNetSpatioTemporalConditionModelVid2vid, tiny_unet_config
-from tests.unet_fixtures import TINY_PMAP_VAE, TINY_SVD, one_thread
+from gcrafter.models.tiny import TINY_PMAP_VAE, unet_config
+from gcrafter.models.unet import UNetSpatioTemporalConditionModelVid2vid
+from tests.unet_fixtures import TINY_SVD, one_thread
 
 pytestmark = pytest.mark.usefixtures(one_thread.__name__)
 
 
 def test_added_time_ids_released_values():
-    unet = UNetSpatioTemporalConditionModelVid2vid(**tiny_unet_config(8))
+    unet = UNetSpatioTemporalConditionModelVid2vid(**unet_config(8))
     ids = added_time_ids(3, unet)
     assert ids.shape == (3, 3)
     torch.testing.assert_close(ids, torch.tensor([[7.0, 127.0, 0.02]] * 3))  # fps 7 as is, no fps - 1
-    bad = UNetSpatioTemporalConditionModelVid2vid(**{**tiny_unet_config(8), "projection_class_embeddings_input_dim": 40})
+    bad = UNetSpatioTemporalConditionModelVid2vid(**{**unet_config(8), "projection_class_embeddings_input_dim": 40})
     with pytest.raises(ValueError, match="add_embedding expects"):
         added_time_ids(1, bad)
 

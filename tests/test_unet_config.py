@@ -55,7 +55,10 @@ def test_table5_rows_compose():
     assert r2.prior.name == "none" and r2.model.vae_from is None
     r3 = _compose(base + ["+unet_ablation=r3_full"], hydra=True)
     assert r3.prior.name == "moge" and r3.unet_ablation_name == "r3_full"
-    assert r3.hydra.sweeper.params["+unet_ablation"] == "r1_no_alignment,r2_no_prior,r3_full"
+    assert r3.hydra.sweeper.params["+unet_ablation"] == "r1_no_alignment,r2_no_prior,r3_full,r4_no_pmap_vae"
+    r4 = _compose(base + ["+unet_ablation=r4_no_pmap_vae"])  # Table 3: no point-map VAE, otherwise r3_full
+    assert r4.model.latent_space == "disparity" and r4.prior.name == "moge" and r4.model.vae_from is None
+    assert r3.model.latent_space == "point_map"
     s2 = _compose(["+experiment=unet_stage2", "+sweep=unet_ablation_stage2", "sweep_from=/runs/s1",
                    "+unet_ablation=r2_no_prior"])
     assert s2.init_from == "/runs/s1/r2_no_prior" and s2.model.vae_from is None and s2.prior.name == "none"
@@ -90,3 +93,25 @@ def test_sweep_summary_table5_rows(tmp_path, capsys):
     assert "| r1_no_alignment | unet_stage1 | diff | synthetic | no | 50.00 | 20.0 | 40.00 | 30.0 | finished |" in out
     assert "| r1_no_alignment | unet_stage2 | diff | synthetic | no |" in out  # inherited from its stage-1 run
     assert "| r2_no_prior | unet_stage1 | determ | none | yes |" in out
+
+
+def test_sweep_summary_table3_rows(tmp_path, capsys):
+    def run(path, row, model, metrics):
+        path.mkdir(parents=True)
+        (path / "run.json").write_text(json.dumps({"stage": "unet_stage1", "status": "finished", "global_step": 2,
+                                                   "metrics": metrics}))
+        (path / "config.yaml").write_text(OmegaConf.to_yaml({"unet_ablation_name": row, "model": model}))
+
+    moge = {"_target_": "gcrafter.models.priors.get_prior", "name": "moge"}
+    run(tmp_path / "r3", "r3_full", {"variant": "diff", "prior": moge, "latent_space": "point_map"},
+        {"val/rel_p": 0.09, "val/delta_p": 0.9, "val/rel_d": 0.0803, "val/delta_d": 0.94})
+    run(tmp_path / "r4", "r4_no_pmap_vae", {"variant": "diff", "prior": moge, "latent_space": "disparity"},
+        {"val/rel_d": 0.095, "val/delta_d": 0.908})
+    assert sweep_summary([str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "| row | stage | variant | point-map VAE | Rel^d | δ^d | status |" in out
+    assert "| r4_no_pmap_vae | unet_stage1 | diff | no | 9.50 | 90.8 | finished |" in out
+    assert "| r3_full | unet_stage1 | diff | yes | 8.03 | 94.0 | finished |" in out
+    # the Table 5 layout keeps the point-map rows only
+    assert "| r3_full | unet_stage1 | diff | moge | yes | 9.00 | 90.0 | 8.03 | 94.0 | finished |" in out
+    assert "| r4_no_pmap_vae | unet_stage1 | diff | moge |" not in out

@@ -8,12 +8,12 @@ import pytest
 import torch
 from diffusers import UNetSpatioTemporalConditionModel
 
+from gcrafter.models.tiny import unet_config
 from gcrafter.models.unet import (
     UNetSpatioTemporalConditionModelVid2vid,
     is_temporal_parameter,
     load_unet,
     temporal_parameters,
-    tiny_unet_config,
     widen_conv_in,
 )
 from tests.unet_fixtures import one_thread, write_released_unet
@@ -62,7 +62,7 @@ def test_foreign_class_name_is_a_clear_error(tmp_path):
 
 def test_per_frame_embeddings_reach_their_frame():
     torch.manual_seed(0)
-    unet = UNetSpatioTemporalConditionModelVid2vid(**tiny_unet_config(8)).eval()
+    unet = UNetSpatioTemporalConditionModelVid2vid(**unet_config(8)).eval()
     x, t, emb, ids = _inputs(8)
     emb2 = emb.clone()
     emb2[:, 1] += 1.0  # change frame 1's embedding only
@@ -97,7 +97,7 @@ def test_widen_conv_in_keeps_pretrained_output(tmp_path):
 
 def test_gradient_checkpointing_same_gradients():
     torch.manual_seed(0)
-    unet = UNetSpatioTemporalConditionModelVid2vid(**tiny_unet_config(8))
+    unet = UNetSpatioTemporalConditionModelVid2vid(**unet_config(8))
     x, t, emb, ids = _inputs(8, B=1, T=2)
 
     def grads():
@@ -116,7 +116,7 @@ def test_gradient_checkpointing_same_gradients():
 
 
 def test_temporal_parameter_selection():
-    unet = UNetSpatioTemporalConditionModelVid2vid(**tiny_unet_config(12))
+    unet = UNetSpatioTemporalConditionModelVid2vid(**unet_config(12))
     names = {n for n, _ in temporal_parameters(unet)}
     assert names and all(is_temporal_parameter(n) for n in names)
     kinds = {next(p for p in n.split(".") if p in ("temporal_transformer_blocks", "time_pos_embed",

@@ -49,3 +49,22 @@ def test_unet_stages_through_train_py(tmp_path):
     unet = UNetSpatioTemporalConditionModelVid2vid.from_pretrained(runs[-1] / "export" / "unet_determ")
     assert unet.config.in_channels == 8
     assert all(key in info["metrics"] for key in ("val/rel_p", "val/delta_p", "val/rel_d", "val/delta_d"))
+
+
+@pytest.mark.slow
+def test_table3_row_without_point_map_vae_trains_and_is_summarised(tmp_path, capsys):
+    from gcrafter.cli.sweep_summary import main as sweep_summary
+
+    _train(tmp_path, "+experiment=unet_stage1", "+unet_ablation=r4_no_pmap_vae", "init_from=null",
+           "stage.quickstart.max_steps=2", "stage.quickstart.val_every=2")
+    runs = sorted((tmp_path / "outputs" / "unet_stage1").iterdir())
+    info = json.loads((runs[-1] / "run.json").read_text())
+    assert info["status"] == "finished"
+    assert "val/rel_d" in info["metrics"] and "val/delta_d" in info["metrics"]
+    assert "val/rel_p" not in info["metrics"]
+    export = runs[-1] / "export"
+    assert (export / "unet_diff" / "config.json").is_file() and (export / "svd" / "vae" / "config.json").is_file()
+    assert sweep_summary([str(runs[-1])]) == 0
+    out = capsys.readouterr().out
+    assert "| row | stage | variant | point-map VAE | Rel^d | δ^d | status |" in out
+    assert "| r4_no_pmap_vae | unet_stage1 | diff | no |" in out

@@ -156,6 +156,44 @@ def test_validation_logs_metrics_and_visuals(tmp_path):
     assert video.shape == (1, 2, 3, 16, 64) and 0 <= float(video.min()) and float(video.max()) <= 1
 
 
+def test_disparity_latent_space_needs_no_point_map_vae_and_logs_rel_d(tmp_path):
+    """Table 3 without the point-map VAE: SVD latents of the disparity, scored with Rel^d and delta^d."""
+    torch.manual_seed(0)
+    task = UNetStage1Task(svd=TINY_SVD, unet=TINY_UNET, prior=get_prior("synthetic"), optimizer=adamw(),
+                          variant="diff", latent_space="disparity", val_steps=2, init_from=None)
+    assert task.pmap_vae is None
+    batches = [tiny_batch(B=1, T=2, seed=0)]
+    trainer = _trainer(tmp_path, max_steps=1, limit_val_batches=1, val_check_interval=1)
+    trainer.fit(task, _loader(batches), _loader(batches))
+    for key in ("val/rel_d", "val/delta_d", "val/edm"):
+        assert key in trainer.callback_metrics, key
+    assert "val/rel_p" not in trainer.callback_metrics
+    assert 0.0 <= float(trainer.callback_metrics["val/delta_d"]) <= 1.0
+    _, inputs = task.encode(batches[0])
+    disparity = task.decode_disparity(inputs.target)  # the target latent decodes back to a disparity map
+    assert disparity.shape == (1, 2, 16, 32) and 0.0 <= float(disparity.min()) and float(disparity.max()) <= 1.0
+    task.export(tmp_path / "export")
+    assert (tmp_path / "export" / "unet_diff" / "config.json").is_file()
+    assert (tmp_path / "export" / "svd" / "vae" / "config.json").is_file()
+    assert not (tmp_path / "export" / "point_map_vae").exists()
+    with pytest.raises(ValueError, match="latent_space=disparity"):
+        task.predict_points(batches[0])
+
+
+def test_stages_load_the_frozen_parts_their_predecessor_exported(tmp_path):
+    vae_export = write_vae_export(tmp_path / "vae")
+    stage1 = _task(UNetStage1Task, vae_export)
+    with torch.no_grad():  # a frozen part no seed can give back
+        stage1.svd_vae.encoder.conv_in.weight.add_(1.0)
+        stage1.clip.image_encoder.visual_projection.weight.mul_(-1.0)
+    stage1.export(tmp_path / "s1")
+    torch.manual_seed(123)  # another global RNG state: nothing is redrawn
+    stage2 = _task(UNetStage2Task, tmp_path / "s1")
+    for a, b in ((stage1.svd_vae, stage2.svd_vae), (stage1.clip, stage2.clip)):
+        for (name, p), q in zip(a.state_dict().items(), b.state_dict().values()):
+            assert torch.equal(p, q), name
+
+
 def test_checkpoints_leave_out_frozen_networks_and_resume(tmp_path):
     task = _task(UNetStage1Task, write_vae_export(tmp_path / "vae"), "determ")
     batches = [tiny_batch(B=1, T=2, seed=0)]

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
 from gcrafter.cli.sweep_summary import main as sweep_summary
@@ -39,7 +40,7 @@ def test_stage_nodes_and_models(preset, tmp_path):
     assert s1.model._target_.endswith("VAEStage1Task") and s2.model._target_.endswith("VAEStage2Task")
     assert s1.model.optimizer._partial_ and s1.model.optimizer.lr == 1e-4
     want = "tiny" if preset == "quickstart" else "released"
-    assert s1.pmap_vae.enc_block_out_channels == ([32, 64] if want == "tiny" else [128, 256, 512, 512])
+    assert instantiate(s1.pmap_vae).enc_block_out_channels == ([32, 64] if want == "tiny" else [128, 256, 512, 512])
     if preset == "quickstart":
         assert s1.data.batch_size == s1.stage.quickstart.batch_size
         assert list(s2.data.num_frames) == list(s2.stage.quickstart.frames)
@@ -54,7 +55,7 @@ def test_ablation_rows_compose(row, tmp_path):
     assert (m.representation, m.use_ms, m.temporal, m.latent_alignment) == ROWS[row]
     assert cfg.vae_ablation_name == row
     assert cfg.data.representation == m.representation
-    assert cfg.pmap_vae.in_channels == (5 if m.representation == "cuboid" else 4)
+    assert instantiate(cfg.pmap_vae)["in_channels"] == (5 if m.representation == "cuboid" else 4)
 
 
 def test_sweep_lists_the_five_rows(tmp_path):

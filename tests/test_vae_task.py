@@ -96,6 +96,17 @@ def test_export_is_the_released_layout_and_reloads(tmp_path):
     assert all(isinstance(v, (str, int, float, bool, list, dict, type(None))) for v in task.hparams.values())
 
 
+def test_export_writes_the_frozen_svd_vae_and_stage2_loads_it(tmp_path):
+    task = _task()
+    with torch.no_grad():  # weights no seed can give back
+        task.svd_vae.decoder.conv_out.bias.add_(0.5)
+    task.export(tmp_path)
+    assert (tmp_path / "svd" / "vae" / "config.json").is_file()
+    stage2 = _task(VAEStage2Task, init_from=str(tmp_path))
+    assert all(torch.equal(a, b) for a, b in zip(task.svd_vae.state_dict().values(),
+                                                 stage2.svd_vae.state_dict().values()))
+
+
 class _Trainer:
     world_size = 1
     global_step = 0

@@ -1,4 +1,4 @@
-"""Test helpers of the UNet area: tiny configs, a point-map VAE export, batches in the batch contract."""
+"""Test helpers of the UNet stages: tiny configs, a point-map VAE export, batches in the batch contract."""
 
 from __future__ import annotations
 
@@ -12,18 +12,11 @@ import torch
 from diffusers import UNetSpatioTemporalConditionModel
 
 from gcrafter.models import PointMapVAE
-from gcrafter.models.unet import tiny_unet_config
-from tests.vae_fixtures import TINY_PMAP_VAE  # noqa: F401  (re-exported for the UNet tests)
+from gcrafter.models.tiny import TINY_CLIP, TINY_PMAP_VAE, unet_config
 from tests.vae_fixtures import TINY_SVD as VAE_TINY_SVD
 
-TINY_SVD = {  # the VAE area's tiny SVD parts plus a tiny CLIP image encoder
-    **VAE_TINY_SVD,
-    "tiny_image_encoder": {
-        "hidden_size": 32, "intermediate_size": 37, "projection_dim": 32, "num_hidden_layers": 1,
-        "num_attention_heads": 4, "image_size": 224, "patch_size": 32,
-    },
-}
-TINY_UNET = {"pretrained": None, "tiny": {"block_out_channels": [32, 64], "layers_per_block": 1}}
+TINY_SVD = {**VAE_TINY_SVD, "tiny_image_encoder": dict(TINY_CLIP)}  # svd node of preset=quickstart (UNet stages)
+TINY_UNET = {"pretrained": None, "tiny": {}}  # unet node of preset=quickstart
 
 
 def adamw():
@@ -44,7 +37,7 @@ def write_released_unet(path: Path, in_channels: int, class_name: str = "UNetSpa
                         seed: int = 0) -> UNetSpatioTemporalConditionModel:
     """A tiny diffusers SVD UNet saved with ``save_pretrained`` and its config's ``_class_name`` replaced."""
     torch.manual_seed(seed)
-    ref = UNetSpatioTemporalConditionModel(**tiny_unet_config(in_channels)).eval()
+    ref = UNetSpatioTemporalConditionModel(**unet_config(in_channels)).eval()
     ref.save_pretrained(path)
     cfg_path = Path(path) / "config.json"
     cfg = json.loads(cfg_path.read_text())

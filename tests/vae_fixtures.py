@@ -1,4 +1,4 @@
-"""Test helpers of the VAE area: tiny configs, hand-made batches in the batch contract, Hydra helpers."""
+"""Test helpers of the point-map VAE: tiny configs, hand-made batches in the batch contract, Hydra helpers."""
 
 from __future__ import annotations
 
@@ -7,21 +7,9 @@ import math
 import torch
 
 from gcrafter.data.targets import make_targets
-from gcrafter.models.svd_vae import TINY_SVD_VAE_CONFIG
+from gcrafter.models.tiny import TINY_PMAP_VAE, TINY_SVD_VAE  # noqa: F401  (TINY_PMAP_VAE re-exported for the tests)
 
-TINY_PMAP_VAE = {
-    "in_channels": 4,
-    "latent_channels": 4,
-    "enc_down_block_types": ["DownEncoderBlock2D", "DownEncoderBlock2D"],
-    "enc_block_out_channels": [32, 64],
-    "enc_layers_per_block": 1,
-    "dec_block_out_channels": [64, 64],
-    "dec_layers_per_block": 1,
-    "out_channels": [1, 1, 1],
-    "mid_block_add_attention": True,
-    "offset_scale_factor": 0.1,
-}
-TINY_SVD = {"dir": None, "tiny_vae": dict(TINY_SVD_VAE_CONFIG)}
+TINY_SVD = {"dir": None, "tiny_vae": dict(TINY_SVD_VAE)}  # the svd config node of preset=quickstart (VAE stages)
 
 
 def compact_batch(B: int = 2, T: int = 1, H: int = 32, W: int = 64, seed: int = 0) -> dict:

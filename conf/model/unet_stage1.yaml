@@ -14,6 +14,8 @@ gradient_checkpointing: false
 chunk_size: 16                 # frames per chunk of the frozen encoders
 robust_disparity: ${data.robust_disparity}   # make_targets disparity normalisation when the batch has no targets
 max_skipped_batches: 100
+latent_space: point_map         # point_map (released) | disparity (Table 3: no point-map VAE; conf/unet_ablation/r4_no_pmap_vae)
+disparity_max_depth: 100.0      # disparity: depth cap of val/rel_d, val/delta_d (units of the clip's mean depth)
 optimizer:
   _target_: torch.optim.AdamW
   _partial_: true

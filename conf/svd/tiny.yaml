@@ -1,18 +1,8 @@
-# Tiny randomly initialised SVD VAE (the diffusers SVD tests' dummy: downsampling x2, 4 latent channels).
+# Tiny randomly initialised SVD VAE (x2 downsampling, 4 latent channels) and CLIP vision tower (224 px input,
+# 32-d embeddings): gcrafter.models.tiny's, each drawn from a fixed seed and exported with every stage (svd/),
+# so the next stage loads the very networks its predecessor was trained against.
 dir: null
 tiny_vae:
-  block_out_channels: [32, 64]
-  in_channels: 3
-  out_channels: 3
-  down_block_types: [DownEncoderBlock2D, DownEncoderBlock2D]
-  latent_channels: 4
-  layers_per_block: 1
-# Tiny random CLIP vision tower (per-frame image embeddings of the UNet stages); 224 px input, 32-d embeddings.
+  _target_: gcrafter.models.tiny.svd_vae_config
 tiny_image_encoder:
-  hidden_size: 32
-  intermediate_size: 37
-  projection_dim: 32
-  num_hidden_layers: 2
-  num_attention_heads: 4
-  image_size: 224
-  patch_size: 32
+  _target_: gcrafter.models.tiny.clip_config

@@ -1,5 +1,5 @@
 # @package _global_
-# The training rows of the paper's UNet ablation (Table 5), UNet stage 1, one run each:
+# The training rows of the paper's UNet ablations (Table 5, and Table 3 as r4_no_pmap_vae), UNet stage 1, one run each:
 #   python train.py -m +experiment=unet_stage1 +sweep=unet_ablation vae_no_alignment=<VAE run without L_identity>
 #     [preset=quickstart]
 # Runs land in <multirun dir>/<row name>/; stage 2 of each row:
@@ -9,7 +9,7 @@
 hydra:
   sweeper:
     params:
-      +unet_ablation: r1_no_alignment,r2_no_prior,r3_full
+      +unet_ablation: r1_no_alignment,r2_no_prior,r3_full,r4_no_pmap_vae
   sweep:
     subdir: ${unet_ablation_name}
 vae_no_alignment: ???   # run/export dir of a point-map VAE trained with model.latent_alignment=false

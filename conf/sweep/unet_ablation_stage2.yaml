@@ -5,7 +5,7 @@
 hydra:
   sweeper:
     params:
-      +unet_ablation: r1_no_alignment,r2_no_prior,r3_full
+      +unet_ablation: r1_no_alignment,r2_no_prior,r3_full,r4_no_pmap_vae
   sweep:
     subdir: ${unet_ablation_name}
 sweep_from: ???

@@ -5,11 +5,13 @@
 Each run directory (one with ``run.json``; see :mod:`gcrafter.runs`) gives one row: its stage, the ablation
 row name and switches from its resolved ``config.yaml``, its status and the final validation metrics from
 ``run.json``. Writes ``summary.csv`` (raw values) and ``summary.md`` (percentages: VAE rows as the paper's
-Table 4, UNet rows as Table 5) into ``--out`` (default: the first directory) and prints the markdown.
+Table 4, UNet rows as Table 5 and, when a sweep has a run without the point-map VAE, Table 3) into ``--out`` (default: the first directory) and prints the markdown.
 
 UNet rows: ``variant``, ``prior`` (the prior's name; ``synthetic`` is simulated) and ``latent alignment``
 (``no`` when the point-map VAE came from ``model.vae_from``, the VAE trained without L_identity; a stage-2
-run inherits it from the stage-1 run it was initialised from).
+run inherits it from the stage-1 run it was initialised from). ``latent_space`` is ``disparity`` for Table 3's
+"w/o point-map VAE" runs (``model.latent_space=disparity``, Rel^d and delta^d only); Table 3 sets them against the
+full-configuration UNet runs (latent alignment and a prior).
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ __all__ = ["collect_runs", "main", "to_markdown"]
 
 METRICS = ("rel_p", "delta_p", "rel_d", "delta_d")
 SWITCHES = ("representation", "use_ms", "temporal", "latent_alignment")
-UNET_SWITCHES = ("variant", "prior")
+UNET_SWITCHES = ("variant", "prior", "latent_space")
 COLUMNS = ("run", "stage", "row", *SWITCHES, *UNET_SWITCHES, "status", "global_step", *METRICS)
 
 
@@ -99,6 +101,7 @@ def collect_runs(dirs: list[Path]) -> list[dict]:
             }
             if stage.startswith("unet"):
                 row.update(variant=model.get("variant", ""), prior=_prior_name(model),
+                           latent_space=model.get("latent_space") or "point_map",
                            latent_alignment=_unet_alignment(model, info))
             rows.append(row)
     return sorted(rows, key=lambda r: (str(r["row"]), str(r["stage"])))
@@ -122,11 +125,23 @@ def _table(head: str, lines: list[str]) -> list[str]:
     return [head, "|" + "---|" * (head.count("|") - 1), *lines]
 
 
+def _table3(unet: list[dict]) -> list[str]:
+    """Table 3: the runs without a point-map VAE against the full-configuration runs, Rel^d and delta^d."""
+    rows = [r for r in unet if r["latent_space"] == "disparity"]
+    rows += [r for r in unet if r["latent_space"] != "disparity" and r["latent_alignment"] is True
+             and r["prior"] not in ("none", "")]
+    return _table("| row | stage | variant | point-map VAE | Rel^d | δ^d | status |", [
+        f"| {r['row']} | {r['stage']} | {r['variant']} | {_mark(r['latent_space'] != 'disparity')} | "
+        f"{_pct(r['rel_d'], 2)} | {_pct(r['delta_d'], 1)} | {r['status']} |" for r in rows])
+
+
 def to_markdown(rows: list[dict]) -> str:
     """VAE rows in the Table 4 layout (switches), UNet rows in the Table 5 layout (variant, prior, latent
-    alignment); then Rel^p, delta^p, Rel^d, delta^d in percent. One table per kind present."""
+    alignment); then Rel^p, delta^p, Rel^d, delta^d in percent. One table per kind present; with runs without a
+    point-map VAE also the Table 3 layout (point-map VAE yes/no; Rel^d, delta^d)."""
     vae = [r for r in rows if not str(r["stage"]).startswith("unet")]
-    unet = [r for r in rows if str(r["stage"]).startswith("unet")]
+    unet_all = [r for r in rows if str(r["stage"]).startswith("unet")]
+    unet = [r for r in unet_all if r["latent_space"] != "disparity"]
     out: list[str] = []
     if vae:
         out += _table("| row | stage | representation | L_ms | temporal | latent alignment | Rel^p | δ^p | Rel^d | δ^d | status |", [
@@ -138,6 +153,10 @@ def to_markdown(rows: list[dict]) -> str:
         out += _table("| row | stage | variant | prior | latent alignment | Rel^p | δ^p | Rel^d | δ^d | status |", [
             f"| {r['row']} | {r['stage']} | {r['variant']} | {r['prior']} | {_mark(r['latent_alignment'])} | "
             f"{_metric_cells(r)} | {r['status']} |" for r in unet])
+    if any(r["latent_space"] == "disparity" for r in unet_all):
+        if out:
+            out.append("")
+        out += _table3(unet_all)
     return "\n".join(out) + "\n"
 
 

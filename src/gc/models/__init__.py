@@ -3,5 +3,5 @@
 from .edm import EDMDenoiser, svd_scheduler
 from .point_map_vae import PointMapVAE, representation_channels
 from .priors import GeometryPrior, get_prior
-from .svd_vae import TINY_SVD_VAE_CONFIG, load_svd_vae
+from .svd_vae import load_svd_vae
 from .unet import UNetSpatioTemporalConditionModelVid2vid, load_unet, widen_conv_in

@@ -22,14 +22,16 @@ from diffusers.pipelines.stable_video_diffusion.pipeline_stable_video_diffusion 
 from torch import nn
 from transformers import CLIPImageProcessor, CLIPVisionConfig, CLIPVisionModelWithProjection
 
+from .tiny import TINY_CLIP
+
 log = logging.getLogger(__name__)
 
 __all__ = [
     "ADDED_TIME_IDS",
     "CLIP_SIZE",
-    "TINY_CLIP_CONFIG",
     "ClipFrameEncoder",
     "added_time_ids",
+    "decode_disparity_latents",
     "encode_point_map",
     "encode_video_latents",
     "latent_scaling_factor",
@@ -37,16 +39,6 @@ __all__ = [
 
 ADDED_TIME_IDS = (7.0, 127.0, 0.02)  # fps, motion_bucket_id, noise_aug_strength (released, no fps - 1)
 CLIP_SIZE = (224, 224)
-# A tiny random CLIP vision tower for tests and the quickstart (224 px input, 7x7 patches, 32-d embeddings).
-TINY_CLIP_CONFIG = {
-    "hidden_size": 32,
-    "intermediate_size": 37,
-    "projection_dim": 32,
-    "num_hidden_layers": 2,
-    "num_attention_heads": 4,
-    "image_size": 224,
-    "patch_size": 32,
-}
 
 
 def latent_scaling_factor(svd_vae: nn.Module) -> float:
@@ -90,7 +82,7 @@ def encode_video_latents(svd_vae: nn.Module, video: torch.Tensor, chunk_size: in
 
 @torch.no_grad()
 def encode_point_map(
-    pmap_vae: nn.Module,
+    pmap_vae: nn.Module | None,
     svd_vae: nn.Module,
     residual_input: torch.Tensor,
     disparity: torch.Tensor,
@@ -99,7 +91,8 @@ def encode_point_map(
     """Scaled point-map latents ``[N, 4, h, w]``: ``pmap_vae.encode(x, SVD(disp x3)).mode() * scaling_factor``.
 
     ``residual_input [N, C, H, W]`` (decoupled: ``[imap, log z, disparity, mask]``), ``disparity [N, H, W]`` in
-    [-1, 1]. Used for the prior latent and the ground-truth target ``z_pmap`` alike.
+    [-1, 1]. Used for the prior latent and the ground-truth target ``z_pmap`` alike. Without ``pmap_vae`` (the
+    ablation without a point-map VAE, DepthCrafter-style) the latent is ``SVD(disp x3).mode() * scaling_factor``.
     """
     dtype = next(svd_vae.parameters()).dtype
     out = []
@@ -107,9 +100,20 @@ def encode_point_map(
         j = i + (chunk_size or len(residual_input))
         pseudo = disparity[i:j, None].repeat(1, 3, 1, 1).to(dtype)  # [n, 3, H, W]
         dist = svd_vae.encode(pseudo).latent_dist
+        if pmap_vae is None:
+            out.append(dist.mode())  # [n, 4, h, w]
+            continue
         pdtype = next(pmap_vae.parameters()).dtype
         out.append(pmap_vae.encode(residual_input[i:j].to(pdtype), dist).mode())  # [n, 4, h, w]
     return torch.cat(out) * latent_scaling_factor(svd_vae)
+
+
+def decode_disparity_latents(svd_vae: nn.Module, latents: torch.Tensor, num_frames: int) -> torch.Tensor:
+    """Scaled SVD latents of disparity ``[N, 4, h, w]`` (``encode_point_map`` without a point-map VAE) ->
+    normalised disparity ``[N, H, W]`` in [-1, 1]: the SVD decoder's three channels averaged."""
+    z = latents / latent_scaling_factor(svd_vae)  # [N, 4, h, w]
+    dtype = next(svd_vae.parameters()).dtype
+    return svd_vae.decode(z.to(dtype), num_frames=num_frames).sample.float().mean(dim=1)  # [N, H, W]
 
 
 class ClipFrameEncoder(nn.Module):
@@ -147,9 +151,13 @@ class ClipFrameEncoder(nn.Module):
         return cls(encoder.float(), processor.image_mean, processor.image_std)
 
     @classmethod
-    def tiny(cls, config: dict | None = None) -> ClipFrameEncoder:
-        """A tiny random CLIP vision tower (``TINY_CLIP_CONFIG``) with CLIP's default normalisation; no downloads."""
-        encoder = CLIPVisionModelWithProjection(CLIPVisionConfig(**dict(config or TINY_CLIP_CONFIG)))
+    def tiny(cls, config: dict | None = None, seed: int | None = None) -> ClipFrameEncoder:
+        """A random CLIP vision tower (``config``, default :data:`gcrafter.models.tiny.TINY_CLIP`) with CLIP's default
+        normalisation; no downloads. With ``seed`` its weights come from that seed, not from the global RNG."""
+        with torch.random.fork_rng(devices=[], enabled=seed is not None):
+            if seed is not None:
+                torch.manual_seed(seed)
+            encoder = CLIPVisionModelWithProjection(CLIPVisionConfig(**dict(config or TINY_CLIP)))
         processor = CLIPImageProcessor()
         return cls(encoder, processor.image_mean, processor.image_std)
 

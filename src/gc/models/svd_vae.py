@@ -8,19 +8,9 @@ from pathlib import Path
 import torch
 from diffusers import AutoencoderKLTemporalDecoder
 
-__all__ = ["SVD_XT_VAE_CONFIG", "TINY_SVD_VAE_CONFIG", "load_svd_vae"]
+__all__ = ["SVD_XT_VAE_CONFIG", "load_svd_vae"]
 
 log = logging.getLogger(__name__)
-
-# The diffusers SVD pipeline tests' dummy VAE (downsampling factor 2, 4 latent channels).
-TINY_SVD_VAE_CONFIG = {
-    "block_out_channels": [32, 64],
-    "in_channels": 3,
-    "out_channels": 3,
-    "down_block_types": ["DownEncoderBlock2D", "DownEncoderBlock2D"],
-    "latent_channels": 4,
-    "layers_per_block": 1,
-}
 
 # stabilityai/stable-video-diffusion-img2vid-xt vae/config.json (the architecture: for random-weight benchmarks)
 SVD_XT_VAE_CONFIG = {

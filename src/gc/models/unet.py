@@ -35,7 +35,6 @@ __all__ = [
     "is_temporal_parameter",
     "load_unet",
     "temporal_parameters",
-    "tiny_unet_config",
     "unet_in_channels",
     "widen_conv_in",
 ]
@@ -61,23 +60,6 @@ def unet_in_channels(variant: str, use_prior: bool, latent_channels: int = 4) ->
     if variant == "determ":
         return 2 * latent_channels
     return 3 * latent_channels if use_prior else 2 * latent_channels
-
-
-def tiny_unet_config(in_channels: int, cross_attention_dim: int = 32, num_frames: int = 25) -> dict:
-    """A tiny random SVD-layout UNet (as diffusers' SVD tests), for the quickstart and tests."""
-    return {
-        "in_channels": in_channels,
-        "out_channels": 4,
-        "block_out_channels": (32, 64),
-        "down_block_types": ("CrossAttnDownBlockSpatioTemporal", "DownBlockSpatioTemporal"),
-        "up_block_types": ("UpBlockSpatioTemporal", "CrossAttnUpBlockSpatioTemporal"),
-        "layers_per_block": 1,
-        "cross_attention_dim": cross_attention_dim,
-        "num_attention_heads": (2, 4),
-        "addition_time_embed_dim": 16,
-        "projection_class_embeddings_input_dim": 3 * 16,
-        "num_frames": num_frames,
-    }
 
 
 class UNetSpatioTemporalConditionModelVid2vid(UNetSpatioTemporalConditionModel):

@@ -2,17 +2,18 @@
 
 ``write_tiny_components(root)`` writes, with ``save_pretrained``:
 
-    root/model/point_map_vae/   PointMapVAE (3 levels, 32-64 channels, x4 downsampling)
+    root/model/point_map_vae/   PointMapVAE (2 levels, 32-64 channels, x2 downsampling)
     root/model/unet_determ/     UNetSpatioTemporalConditionModelVid2vid, 8 input channels
     root/model/unet_diff/       the same with 12 input channels
     root/svd/model_index.json   Stable Video Diffusion layout
-    root/svd/vae/               AutoencoderKLTemporalDecoder (3 levels, 32-64 channels, x4 downsampling)
+    root/svd/vae/               AutoencoderKLTemporalDecoder (2 levels, 32-64 channels, x2 downsampling)
     root/svd/image_encoder/     CLIPVisionModelWithProjection (32-d embeddings)
     root/svd/feature_extractor/ CLIPImageProcessor
     root/svd/scheduler/         EulerDiscreteScheduler with SVD-xt's configuration
 
 so ``GeometryCrafterPipeline.from_pretrained(root/"model", root/"svd")`` loads them exactly like the released
-checkpoints. The outputs are meaningless; only shapes, code paths and timings are real.
+checkpoints. The models are :mod:`gcrafter.models.tiny`'s (the quickstart's). The outputs are meaningless; only
+shapes, code paths and timings are real.
 """
 
 from __future__ import annotations
@@ -24,34 +25,12 @@ import torch
 from diffusers import AutoencoderKLTemporalDecoder, EulerDiscreteScheduler
 
 from gcrafter.models import PointMapVAE
-from gcrafter.models.conditioning import TINY_CLIP_CONFIG, ClipFrameEncoder
+from gcrafter.models.conditioning import ClipFrameEncoder
 from gcrafter.models.edm import SVD_XT_SCHEDULER_CONFIG
-from gcrafter.models.unet import UNetSpatioTemporalConditionModelVid2vid, tiny_unet_config
+from gcrafter.models.tiny import TINY_CLIP, TINY_PMAP_VAE, TINY_SVD_VAE, unet_config
+from gcrafter.models.unet import UNetSpatioTemporalConditionModelVid2vid
 
-__all__ = ["SVD_XT_SCHEDULER_CONFIG", "TINY_PMAP_VAE_CONFIG", "TINY_SVD_VAE", "write_tiny_components"]
-
-# x4 downsampling (the real models: x8) keeps the tiny UNet's latents small at the minimum 64x64 processing size
-TINY_SVD_VAE = {
-    "block_out_channels": [32, 32, 64],
-    "in_channels": 3,
-    "out_channels": 3,
-    "down_block_types": ["DownEncoderBlock2D"] * 3,
-    "latent_channels": 4,
-    "layers_per_block": 1,
-}
-TINY_PMAP_VAE_CONFIG = {
-    "in_channels": 4,
-    "latent_channels": 4,
-    "enc_down_block_types": ["DownEncoderBlock2D"] * 3,
-    "enc_block_out_channels": [32, 32, 64],
-    "enc_layers_per_block": 1,
-    "dec_block_out_channels": [64, 64, 64],
-    "dec_layers_per_block": 1,
-    "out_channels": [1, 1, 1],
-    "mid_block_add_attention": True,
-    "offset_scale_factor": 0.1,
-}
-
+__all__ = ["SVD_XT_SCHEDULER_CONFIG", "write_tiny_components"]
 
 MODEL_INDEX = {
     "_class_name": "StableVideoDiffusionPipeline",
@@ -71,14 +50,14 @@ def write_tiny_components(root: str | Path, seed: int = 0, variants: tuple[str, 
     gen_state = torch.random.get_rng_state()
     try:
         torch.manual_seed(seed)
-        pmap = PointMapVAE(**TINY_PMAP_VAE_CONFIG)
+        pmap = PointMapVAE(**TINY_PMAP_VAE)
         # the released zero-conv makes the residual encoder a no-op at init: give it small random weights so that
         # the prior's channels reach the latent in smoke runs and tests
         torch.nn.init.normal_(pmap.encoder.conv_out.weight, std=0.05)
         pmap.save_pretrained(model_dir / "point_map_vae")
         for variant in variants:
             in_ch = {"determ": 8, "diff": 12}[variant]
-            unet = UNetSpatioTemporalConditionModelVid2vid(**tiny_unet_config(in_ch, TINY_CLIP_CONFIG["projection_dim"]))
+            unet = UNetSpatioTemporalConditionModelVid2vid(**unet_config(in_ch, TINY_CLIP["projection_dim"]))
             unet.save_pretrained(model_dir / f"unet_{variant}")
         AutoencoderKLTemporalDecoder(**TINY_SVD_VAE).save_pretrained(svd_dir / "vae")
         ClipFrameEncoder.tiny().save_pretrained(svd_dir)

@@ -7,7 +7,9 @@ The deterministic variant has the same target: ``D = -F([z_prior, z_video]; 1.63
 so its weight is lambda(700) = 1 + 2e-6). Validation samples with 5 Euler steps over SVD's Karras sigmas
 (diff; diffusers' scheduler, as at inference) or the one-shot pass (determ), decodes with the point-map VAE
 (:mod:`gcrafter.models.pmap_recovery`, as at inference) and logs ``val/rel_p``, ``val/delta_p``, ``val/rel_d``,
-``val/delta_d``. Networks: :mod:`gcrafter.tasks.unet_build`; inputs: :mod:`gcrafter.tasks.unet_inputs`.
+``val/delta_d``. The Table 3 ablation (``latent_space=disparity``, no point-map VAE, DepthCrafter-style) diffuses
+the SVD latent of the normalised disparity (repeated to 3 channels) instead, decodes it with the SVD decoder and
+logs ``val/rel_d``, ``val/delta_d`` of the affine disparity protocol (Table 2's). Networks: :mod:`gcrafter.tasks.unet_build`; inputs: :mod:`gcrafter.tasks.unet_inputs`.
 """
 
 from __future__ import annotations
@@ -19,30 +21,26 @@ from pathlib import Path
 import torch
 
 from gcrafter.data.targets import make_targets
+from gcrafter.geometry import depth_to_points
 from gcrafter.losses import edm_loss
-from gcrafter.metrics import PointMapMetrics
-from gcrafter.models.conditioning import added_time_ids, latent_scaling_factor
+from gcrafter.metrics import AffineDepthMetrics, PointMapMetrics
+from gcrafter.models.conditioning import added_time_ids, decode_disparity_latents, latent_scaling_factor
 from gcrafter.models.edm import DETERM_SIGMA, EDMDenoiser, sample_log_normal_sigma
 from gcrafter.models.pmap_recovery import heads_to_points
 from gcrafter.models.priors import prior_name
 from gcrafter.models.unet import temporal_parameters
 from gcrafter.tasks.visualize import first_clip_visuals
 
+from .frozen_parts import build_clip, build_svd_vae, export_frozen
 from .task_base import TrainTask, describe_factory, plain
-from .unet_build import (
-    PMAP_VAE_DIR,
-    UNET_DIRS,
-    build_clip,
-    build_svd_vae,
-    build_unet,
-    export_svd,
-    load_point_map_vae,
-)
+from .unet_build import PMAP_VAE_DIR, UNET_DIRS, build_unet, load_point_map_vae
 from .unet_inputs import UNetInputs, make_unet_inputs
 
 __all__ = ["UNetStage1Task", "UNetStage2Task", "UNetTask"]
 
 log = logging.getLogger(__name__)
+
+LATENT_SPACES = ("point_map", "disparity")
 
 
 class UNetTask(TrainTask):
@@ -59,6 +57,10 @@ class UNetTask(TrainTask):
     :param val_steps: Euler steps of the validation sampler (diff).
     :param gradient_checkpointing: checkpoint the UNet's blocks.
     :param chunk_size: frames per chunk of the frozen encoders and the decoder.
+    :param latent_space: ``point_map`` (the point-map VAE's latents) or ``disparity`` (Table 3 without a point-map
+        VAE: the frozen SVD VAE's latents of the normalised disparity, target and prior alike).
+    :param disparity_max_depth: depth cap of the affine disparity metrics (``disparity``), in units of the clip's
+        mean depth.
     """
 
     stage = 1
@@ -80,26 +82,38 @@ class UNetTask(TrainTask):
         chunk_size: int = 16,
         robust_disparity: bool = False,
         max_skipped_batches: int = 100,
+        latent_space: str = "point_map",
+        disparity_max_depth: float = 100.0,
         init_from: str | None = None,
     ):
         super().__init__(optimizer, scheduler, max_skipped_batches)
         if variant not in UNET_DIRS:
             raise ValueError(f"model.variant must be one of {sorted(UNET_DIRS)}, got {variant!r}")
+        if latent_space not in LATENT_SPACES:
+            raise ValueError(f"model.latent_space must be one of {list(LATENT_SPACES)}, got {latent_space!r}")
+        if latent_space == "disparity" and vae_from:
+            raise ValueError("model.latent_space=disparity uses no point-map VAE: leave model.vae_from null")
         self.save_hyperparameters({
             "stage": self.stage, "svd": plain(svd), "unet": plain(unet), "prior": prior_name(prior),
             "variant": variant, "vae_from": vae_from, "use_stored_priors": use_stored_priors, "p_mean": p_mean,
             "p_std": p_std, "val_steps": val_steps, "gradient_checkpointing": gradient_checkpointing,
             "chunk_size": chunk_size, "robust_disparity": robust_disparity, "init_from": init_from,
+            "latent_space": latent_space, "disparity_max_depth": disparity_max_depth,
             "optimizer": describe_factory(optimizer), "scheduler": describe_factory(scheduler),
         })
         self.variant, self.use_prior = variant, prior is not None
         self.use_stored_priors = bool(use_stored_priors)
         self.p_mean, self.p_std, self.val_steps = float(p_mean), float(p_std), int(val_steps)
         self.chunk_size, self.robust_disparity = int(chunk_size), bool(robust_disparity)
-        # frozen networks first (same construction order as the VAE task: identical tiny random weights)
-        self.svd_vae = build_svd_vae(svd, init_from)
-        self.clip = build_clip(svd, init_from)
-        self.pmap_vae, self.vae_dir = load_point_map_vae(vae_from, init_from)
+        self.latent_space = latent_space
+        exports: tuple = (init_from,)
+        self.pmap_vae, self.vae_dir = None, None
+        if latent_space == "point_map":
+            self.pmap_vae, self.vae_dir = load_point_map_vae(vae_from, init_from)
+            exports = (self.vae_dir.parent, init_from)
+        # the frozen SVD parts exported beside the point-map VAE (what it was trained against) or with init_from
+        self.svd_vae = build_svd_vae(svd, *exports)
+        self.clip = build_clip(svd, *exports[::-1])
         if isinstance(prior, torch.nn.Module):
             prior.requires_grad_(False)
         object.__setattr__(self, "prior", prior)  # not a submodule: no prior weights in checkpoints or exports
@@ -109,6 +123,7 @@ class UNetTask(TrainTask):
             self.unet.enable_gradient_checkpointing()
         self.freeze_for_stage()
         self.val_metrics = PointMapMetrics()
+        self.val_disparity_metrics = AffineDepthMetrics(max_depth=disparity_max_depth)
         self.latest_visuals: dict[str, torch.Tensor] = {}
         log.info("UNet stage %d, variant %s, prior %s, %d input channels, %.1f M trainable parameters", self.stage,
                  variant, prior_name(prior), self.unet.config.in_channels,
@@ -126,7 +141,8 @@ class UNetTask(TrainTask):
     def train(self, mode: bool = True):
         super().train(mode)
         for frozen in (self.svd_vae, self.clip, self.pmap_vae):
-            frozen.eval()
+            if frozen is not None:
+                frozen.eval()
         return self
 
     # -- forward ----------------------------------------------------------------------------------------
@@ -200,9 +216,21 @@ class UNetTask(TrainTask):
         return heads_to_points(heads.float(), "decoupled", per_frame=True)
 
     @torch.no_grad()
+    def decode_disparity(self, latents: torch.Tensor) -> torch.Tensor:
+        """``latent_space=disparity``: scaled SVD latents ``[B, T, 4, h, w]`` -> disparity ``[B, T, H, W]`` in [0, 1]
+        (up to the unknown scale and shift)."""
+        B, T = latents.shape[:2]
+        with torch.autocast(device_type=latents.device.type, enabled=False):
+            disp = decode_disparity_latents(self.svd_vae, latents.flatten(0, 1).float(), T)  # [B*T, H, W]
+        return ((disp.unflatten(0, (B, T)) + 1.0) / 2.0).clamp(0.0, 1.0)
+
+    @torch.no_grad()
     def predict_points(self, batch: dict, seed: int = 1000) -> tuple[torch.Tensor, torch.Tensor]:
         """Sampled point maps of a compact batch (what validation scores): ``points [B, T, H, W, 3]`` and ``mask
         [B, T, H, W]`` (bool); diffusion noise from a generator seeded with ``seed`` (the same every call)."""
+        if self.pmap_vae is None:
+            raise ValueError("model.latent_space=disparity predicts disparity only (no point-map VAE): it has no "
+                             "point maps to score; its validation logs val/rel_d and val/delta_d")
         _, inputs = self.encode(batch)
         gen = torch.Generator(device=inputs.target.device).manual_seed(seed)
         return self.decode(self.sample(inputs, generator=gen))
@@ -227,15 +255,24 @@ class UNetTask(TrainTask):
         _, metrics = self.loss(inputs, "val", generator=gen)
         B = int(inputs.target.shape[0])
         self.log_dict(metrics, on_epoch=True, batch_size=B, sync_dist=True)
-        points, pred_mask = self.decode(self.sample(inputs, generator=gen))
-        self.val_metrics.update(points.float(), targets["points"].float(), targets["mask"])
+        latents = self.sample(inputs, generator=gen)
+        if self.pmap_vae is None:
+            disparity = self.decode_disparity(latents)  # [B, T, H, W]
+            self.val_disparity_metrics.update(disparity, targets["points"][..., 2].float(), targets["mask"],
+                                              space="disparity")
+            points = depth_to_points(1.0 / disparity.clamp_min(1e-3), batch["K"].float())  # shown, not scored
+            pred_mask = torch.ones_like(targets["mask"])
+        else:
+            points, pred_mask = self.decode(latents)
+            self.val_metrics.update(points.float(), targets["points"].float(), targets["mask"])
         if batch_idx == 0:
             self.latest_visuals = first_clip_visuals(targets, points, pred_mask)
 
     def on_validation_epoch_end(self) -> None:
-        results = self.val_metrics.compute()
-        self.log_dict({f"val/{k}": v.float() for k, v in results.items() if k in PointMapMetrics.keys})
-        self.val_metrics.reset()
+        metrics = self.val_disparity_metrics if self.pmap_vae is None else self.val_metrics
+        results = metrics.compute()
+        self.log_dict({f"val/{k}": v.float() for k, v in results.items() if k in metrics.keys})
+        metrics.reset()
 
     # -- checkpoints ------------------------------------------------------------------------------------
 
@@ -260,12 +297,13 @@ class UNetTask(TrainTask):
     # -- export -----------------------------------------------------------------------------------------
 
     def export(self, out_dir: str | Path) -> Path:
-        """Write ``point_map_vae/`` + ``unet_<variant>/`` (+ ``svd/`` for tiny SVD components) into ``out_dir``."""
+        """Write ``point_map_vae/`` + ``unet_<variant>/`` (+ ``svd/``, the frozen tiny SVD parts) into ``out_dir``."""
         out_dir = Path(out_dir)
         self.unet.save_pretrained(out_dir / UNET_DIRS[self.variant])
-        self.pmap_vae.save_pretrained(out_dir / PMAP_VAE_DIR)
+        if self.pmap_vae is not None:
+            self.pmap_vae.save_pretrained(out_dir / PMAP_VAE_DIR)
         if self.hparams["svd"].get("dir") is None:
-            export_svd(out_dir, self.svd_vae, self.clip)
+            export_frozen(out_dir, self.svd_vae, self.clip)
         return out_dir / UNET_DIRS[self.variant]
 
 

@@ -3,9 +3,8 @@
 Sources (``init_from`` is what train.py resolves: a VAE stage-2 export for UNet stage 1, a UNet stage-1 export
 for UNet stage 2):
 
-- frozen SVD VAE and CLIP encoder: ``svd.dir`` (a local SVD-xt folder), or the tiny random ones of the
-  quickstart (``svd.tiny_vae``, ``svd.tiny_image_encoder``); a tiny export's own ``svd/`` folder wins, so every
-  later stage sees the very same random weights;
+- frozen SVD VAE and CLIP encoder: :mod:`gcrafter.tasks.frozen_parts` (``svd.dir``, else the ``svd/`` folder
+  exported beside the point-map VAE or with ``init_from``, else the quickstart's tiny random ones);
 - point-map VAE: ``vae_from`` (the latent-alignment ablation: any VAE run/export) or ``init_from/point_map_vae``;
 - UNet: stage 1 from ``unet.pretrained`` (a DepthCrafter ``unet/`` folder, widened to the prior channels) or a
   tiny random one (``unet.tiny``); stage 2 from ``init_from/unet_<variant>``.
@@ -21,74 +20,19 @@ import logging
 from collections.abc import Mapping
 from pathlib import Path
 
-import torch
-from diffusers import AutoencoderKLTemporalDecoder, EulerDiscreteScheduler
-
-from gcrafter.models import PointMapVAE, load_svd_vae
-from gcrafter.models.conditioning import TINY_CLIP_CONFIG, ClipFrameEncoder
-from gcrafter.models.edm import SVD_XT_SCHEDULER_CONFIG
-from gcrafter.models.unet import (
-    UNetSpatioTemporalConditionModelVid2vid,
-    load_unet,
-    tiny_unet_config,
-    unet_in_channels,
-)
+from gcrafter.models import PointMapVAE
+from gcrafter.models.tiny import unet_config
+from gcrafter.models.unet import UNetSpatioTemporalConditionModelVid2vid, load_unet, unet_in_channels
 from gcrafter.runs import EXPORT_DIR
 
 from .task_base import plain
 
-__all__ = [
-    "PMAP_VAE_DIR",
-    "SVD_EXPORT_DIR",
-    "UNET_DIRS",
-    "build_clip",
-    "build_svd_vae",
-    "build_unet",
-    "export_svd",
-    "load_point_map_vae",
-    "resolve_vae_dir",
-]
+__all__ = ["PMAP_VAE_DIR", "UNET_DIRS", "build_unet", "load_point_map_vae", "resolve_vae_dir"]
 
 log = logging.getLogger(__name__)
 
 PMAP_VAE_DIR = "point_map_vae"
 UNET_DIRS = {"diff": "unet_diff", "determ": "unet_determ"}
-SVD_EXPORT_DIR = "svd"
-
-
-def _tiny_svd_dir(init_from: str | None) -> Path | None:
-    path = Path(init_from) / SVD_EXPORT_DIR if init_from else None
-    return path if path is not None and (path / "vae" / "config.json").is_file() else None
-
-
-def build_svd_vae(svd: Mapping, init_from: str | None = None) -> AutoencoderKLTemporalDecoder:
-    """Frozen SVD VAE: ``svd.dir``, else the predecessor's exported tiny one, else a tiny random one."""
-    svd_dir, tiny = svd.get("dir"), svd.get("tiny_vae")
-    exported = _tiny_svd_dir(init_from)
-    if svd_dir is None and tiny is None:
-        raise ValueError("svd.dir is required: pass svd.dir=/path/to/stable-video-diffusion-img2vid-xt (a local "
-                         "folder with vae/, image_encoder/, feature_extractor/); preset=quickstart uses tiny ones")
-    if svd_dir is None and exported is not None:
-        log.info("Using the tiny SVD VAE exported with %s", exported)
-        vae = AutoencoderKLTemporalDecoder.from_pretrained(exported / "vae")
-    else:
-        vae = load_svd_vae(svd_dir=svd_dir, tiny_config=None if svd_dir is not None else plain(tiny))
-    vae.requires_grad_(False)
-    return vae.eval()
-
-
-def build_clip(svd: Mapping, init_from: str | None = None) -> ClipFrameEncoder:
-    """Frozen per-frame CLIP encoder: ``svd.dir``'s ``image_encoder/``, an exported tiny one, or a tiny random one."""
-    svd_dir = svd.get("dir")
-    exported = _tiny_svd_dir(init_from)
-    if svd_dir is not None:
-        clip = ClipFrameEncoder.from_svd_dir(svd_dir)
-    elif exported is not None and (exported / "image_encoder" / "config.json").is_file():
-        clip = ClipFrameEncoder.from_svd_dir(exported)
-    else:
-        clip = ClipFrameEncoder.tiny(plain(svd.get("tiny_image_encoder")) or TINY_CLIP_CONFIG)
-    clip.requires_grad_(False)
-    return clip.eval()
 
 
 def resolve_vae_dir(vae_from: str | None, init_from: str | None) -> Path:
@@ -143,7 +87,7 @@ def build_unet(
     elif unet.get("pretrained"):
         model = load_unet(unet["pretrained"], in_channels=in_channels)
     elif unet.get("tiny") is not None:
-        cfg = {**tiny_unet_config(in_channels, cross_attention_dim), **plain(unet["tiny"])}
+        cfg = unet_config(in_channels, cross_attention_dim, **plain(unet["tiny"]))
         cfg["in_channels"], cfg["cross_attention_dim"] = in_channels, cross_attention_dim
         model = UNetSpatioTemporalConditionModelVid2vid(**cfg)
     else:
@@ -153,20 +97,3 @@ def build_unet(
         raise ValueError(f"UNet cross_attention_dim={model.config.cross_attention_dim} does not match the CLIP "
                          f"embedding size {cross_attention_dim} (svd.dir and unet.pretrained must belong together)")
     return model
-
-
-def export_svd(out_dir: Path, svd_vae: torch.nn.Module, clip: ClipFrameEncoder) -> Path:
-    """Write tiny SVD components as an SVD-layout folder ``out_dir/svd/`` (vae, CLIP, feature extractor, scheduler)."""
-    path = Path(out_dir) / SVD_EXPORT_DIR
-    svd_vae.save_pretrained(path / "vae")
-    clip.save_pretrained(path)
-    EulerDiscreteScheduler(**SVD_XT_SCHEDULER_CONFIG).save_pretrained(path / "scheduler")
-    index = {
-        "_class_name": "StableVideoDiffusionPipeline",
-        "feature_extractor": ["transformers", "CLIPImageProcessor"],
-        "image_encoder": ["transformers", "CLIPVisionModelWithProjection"],
-        "scheduler": ["diffusers", "EulerDiscreteScheduler"],
-        "vae": ["diffusers", "AutoencoderKLTemporalDecoder"],
-    }
-    (path / "model_index.json").write_text(json.dumps(index, indent=2) + "\n")
-    return path

@@ -62,14 +62,15 @@ def make_unet_inputs(
     batch: dict,
     targets: dict,
     svd_vae: nn.Module,
-    pmap_vae: nn.Module,
+    pmap_vae: nn.Module | None,
     clip: ClipFrameEncoder,
     prior: Callable | None,
     use_prior: bool,
     use_stored: bool = True,
     chunk_size: int | None = 16,
 ) -> UNetInputs:
-    """Encode one batch (frozen networks, fp32, autocast off). ``targets`` from :func:`make_targets`."""
+    """Encode one batch (frozen networks, fp32, autocast off). ``targets`` from :func:`make_targets`. Without
+    ``pmap_vae`` (Table 3's ablation) the target and prior latents are the SVD VAE's latents of their disparity."""
     video = targets["video"]  # [B, T, 3, H, W] in [-1, 1]
     B, T = video.shape[:2]
     device_type = video.device.type

@@ -18,29 +18,17 @@ import torch
 from gcrafter.data.targets import make_targets, pmap_channels
 from gcrafter.losses import VAEObjective
 from gcrafter.metrics import PointMapMetrics
-from gcrafter.models import PointMapVAE, load_svd_vae, representation_channels
+from gcrafter.models import PointMapVAE, representation_channels
 from gcrafter.models.pmap_recovery import heads_to_points
 from gcrafter.tasks.visualize import first_clip_visuals
 
+from .frozen_parts import build_svd_vae, export_frozen
 from .task_base import TrainTask, describe_factory, plain
 
 __all__ = ["PMAP_VAE_DIR", "PointMapVAETask", "VAEStage1Task", "VAEStage2Task"]
 
 log = logging.getLogger(__name__)
 PMAP_VAE_DIR = "point_map_vae"
-
-
-def build_svd_vae(svd: Mapping) -> torch.nn.Module:
-    """Frozen SVD VAE from the ``svd`` config node (``dir`` = local SVD folder, or ``tiny_vae`` kwargs)."""
-    svd_dir, tiny = svd.get("dir"), svd.get("tiny_vae")
-    if svd_dir is None and tiny is None:
-        raise ValueError(
-            "svd.dir is required: pass svd.dir=/path/to/stable-video-diffusion-img2vid-xt (a local folder with "
-            "vae/) or set GCRAFTER_SVD_DIR; preset=quickstart uses a tiny random SVD VAE instead"
-        )
-    vae = load_svd_vae(svd_dir=svd_dir, tiny_config=None if svd_dir is not None else plain(tiny))
-    vae.requires_grad_(False)
-    return vae.eval()
 
 
 class PointMapVAETask(TrainTask):
@@ -103,7 +91,7 @@ class PointMapVAETask(TrainTask):
         self.representation = representation
         self.temporal = bool(temporal)
         self.latent = latent
-        self.svd_vae = build_svd_vae(svd)
+        self.svd_vae = build_svd_vae(svd, init_from)  # stage 2: the one exported with stage 1
         self.pmap_vae = self.build_pmap_vae(plain(pmap_vae), init_from)
         self.use_identity = bool(latent_alignment) and self.uses_identity
         self.objective = VAEObjective(lambda_n, lambda_mask, use_ms, self.use_identity, tuple(ms_alphas), representation)
@@ -262,9 +250,12 @@ class PointMapVAETask(TrainTask):
     # -- export -----------------------------------------------------------------------------------------
 
     def export(self, out_dir: str | Path) -> Path:
-        """Write ``out_dir/point_map_vae/`` (config.json + safetensors, released layout); returns that path."""
+        """Write ``out_dir/point_map_vae/`` (config.json + safetensors, released layout) and, with a tiny SVD VAE,
+        ``out_dir/svd/vae/`` (the frozen VAE it was trained against, for the next stage); returns the first."""
         path = Path(out_dir) / PMAP_VAE_DIR
         self.pmap_vae.save_pretrained(path)
+        if self.hparams["svd"].get("dir") is None:
+            export_frozen(out_dir, self.svd_vae)
         return path
 
     def trainable_parameters(self) -> list[torch.nn.Parameter]:
