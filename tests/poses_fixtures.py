@@ -38,7 +38,7 @@ def relative_gt(c: SyntheticClip) -> np.ndarray:
 
 def pose_errors(est_c2w, gt_c2w) -> tuple[float, float]:
     """``(max rotation error in degrees, max camera-centre error)`` in the frame-0 gauge."""
-    from gcrafter.poses.rotations import rotation_angle_deg
+    from gcrafter.poses.metrics import rotation_angle_deg
 
     e = torch.as_tensor(np.asarray(est_c2w), dtype=torch.float64)
     g = torch.as_tensor(np.asarray(gt_c2w), dtype=torch.float64)

@@ -1,93 +1,86 @@
-"""Pose maths: rotations, Umeyama, intrinsics fit, depth sampling, windows, robust losses, metrics."""
+"""Pose maths: rotations (roma, as used), Umeyama, intrinsics fit, depth sampling, windows, robust losses, metrics."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+import roma
 import torch
 
 from gcrafter.geometry import depth_to_points
 from gcrafter.poses.intrinsics import estimate_intrinsics
-from gcrafter.poses.metrics import trajectory_errors
+from gcrafter.poses.metrics import rotation_angle_deg, trajectory_errors
 from gcrafter.poses.observations import sample_depth
 from gcrafter.poses.residuals import robust_loss, robust_weight
-from gcrafter.poses.rotations import (
-    axis_angle_to_matrix,
-    invert_pose,
-    make_pose,
-    matrix_to_axis_angle,
-    matrix_to_quaternion,
-    matrix_to_rotation_6d,
-    quaternion_to_matrix,
-    rotate_axis_angle,
-    rotation_6d_to_matrix,
-    rotation_angle_deg,
-    umeyama,
-)
 from gcrafter.poses.tracks import make_windows
+from gcrafter.poses.writers import colmap_quaternion
 
 
 def _random_rotations(n: int, seed: int = 0) -> torch.Tensor:
     g = torch.Generator().manual_seed(seed)
     w = torch.randn(n, 3, generator=g, dtype=torch.float64)
     w = w / w.norm(dim=-1, keepdim=True) * torch.rand(n, 1, generator=g, dtype=torch.float64) * np.pi
-    return axis_angle_to_matrix(w)
+    return roma.rotvec_to_rotmat(w)
 
 
-def test_axis_angle_round_trip_and_orthonormal():
+def test_rotation_vector_round_trip_and_orthonormal():
     R = _random_rotations(64)
     assert torch.allclose(R @ R.transpose(1, 2), torch.eye(3, dtype=torch.float64).expand(64, 3, 3), atol=1e-12)
     assert torch.allclose(torch.det(R), torch.ones(64, dtype=torch.float64), atol=1e-12)
-    assert torch.allclose(axis_angle_to_matrix(matrix_to_axis_angle(R)), R, atol=1e-9)
+    assert torch.allclose(roma.rotvec_to_rotmat(roma.rotmat_to_rotvec(R)), R, atol=1e-9)
     # a known rotation: 90 degrees about z maps x to y
-    Rz = axis_angle_to_matrix(torch.tensor([0.0, 0.0, np.pi / 2], dtype=torch.float64))
+    Rz = roma.rotvec_to_rotmat(torch.tensor([0.0, 0.0, np.pi / 2], dtype=torch.float64))
     assert torch.allclose(Rz @ torch.tensor([1.0, 0, 0], dtype=torch.float64), torch.tensor([0.0, 1, 0], dtype=torch.float64), atol=1e-12)
 
 
-def test_axis_angle_gradient_finite_at_zero_and_vector_rotation():
+def test_rotation_vector_gradient_finite_at_zero():
+    """The LM Jacobians are taken at zero rotation increments."""
     w = torch.zeros(3, dtype=torch.float64, requires_grad=True)
-    axis_angle_to_matrix(w)[0, 1].backward()
+    roma.rotvec_to_rotmat(w)[0, 1].backward()
     assert torch.isfinite(w.grad).all() and abs(float(w.grad[2]) + 1.0) < 1e-12  # dR01/dwz = -1
-    ws = torch.randn(10, 3, dtype=torch.float64)
-    v = torch.randn(10, 3, dtype=torch.float64)
-    assert torch.allclose(rotate_axis_angle(ws, v), (axis_angle_to_matrix(ws) @ v[..., None])[..., 0], atol=1e-12)
 
 
-def test_quaternions_including_half_turns():
-    R = torch.cat([_random_rotations(32, 1), axis_angle_to_matrix(torch.tensor([[np.pi, 0, 0], [0, np.pi, 0], [0, 0, np.pi]], dtype=torch.float64))])
-    q = matrix_to_quaternion(R)
+def test_colmap_quaternions_including_half_turns():
+    R = torch.cat([_random_rotations(32, 1), roma.rotvec_to_rotmat(torch.tensor([[np.pi, 0, 0], [0, np.pi, 0], [0, 0, np.pi]], dtype=torch.float64))])
+    q = colmap_quaternion(R)  # (qw, qx, qy, qz)
     assert torch.allclose(q.norm(dim=-1), torch.ones(len(q), dtype=torch.float64))
     assert (q[:, 0] >= 0).all()
-    assert torch.allclose(quaternion_to_matrix(q), R, atol=1e-10)
-    assert torch.allclose(matrix_to_quaternion(torch.eye(3, dtype=torch.float64)), torch.tensor([1.0, 0, 0, 0], dtype=torch.float64))
+    assert torch.allclose(roma.unitquat_to_rotmat(roma.quat_wxyz_to_xyzw(q)), R, atol=1e-10)
+    assert torch.allclose(colmap_quaternion(torch.eye(3, dtype=torch.float64)), torch.tensor([1.0, 0, 0, 0], dtype=torch.float64))
+    # 90 degrees about z: (cos 45, 0, 0, sin 45) with the scalar first
+    Rz = roma.rotvec_to_rotmat(torch.tensor([0.0, 0.0, np.pi / 2], dtype=torch.float64))
+    assert torch.allclose(colmap_quaternion(Rz), torch.tensor([np.sqrt(0.5), 0, 0, np.sqrt(0.5)], dtype=torch.float64))
 
 
-def test_rotation_6d_and_pose_inverse():
+def test_pose_inverse_and_rotation_angle():
     R = _random_rotations(16, 2)
-    assert torch.allclose(rotation_6d_to_matrix(matrix_to_rotation_6d(R)), R, atol=1e-12)
-    P = make_pose(R, torch.randn(16, 3, dtype=torch.float64))
-    assert torch.allclose(invert_pose(P) @ P, torch.eye(4, dtype=torch.float64).expand(16, 4, 4), atol=1e-12)
-    assert torch.allclose(rotation_angle_deg(axis_angle_to_matrix(torch.tensor([0.3, 0, 0], dtype=torch.float64))),
+    P = roma.Rigid(R, torch.randn(16, 3, dtype=torch.float64)).to_homogeneous()
+    P_inv = roma.Rigid(R, P[:, :3, 3]).inverse().to_homogeneous()
+    assert torch.allclose(P_inv @ P, torch.eye(4, dtype=torch.float64).expand(16, 4, 4), atol=1e-12)
+    assert torch.allclose(rotation_angle_deg(roma.rotvec_to_rotmat(torch.tensor([0.3, 0, 0], dtype=torch.float64))),
                           torch.tensor(np.rad2deg(0.3), dtype=torch.float64))
+    half = roma.rotvec_to_rotmat(torch.tensor([0.0, np.pi, 0], dtype=torch.float64))
+    assert abs(float(rotation_angle_deg(half)) - 180.0) < 1e-9
 
 
 @pytest.mark.parametrize("with_scale", [False, True])
 def test_umeyama_recovers_transform(with_scale):
+    """``roma.rigid_points_registration`` as the initialisation (rigid, weighted) and the sim3 alignment use it."""
     g = torch.Generator().manual_seed(3)
     src = torch.randn(50, 3, generator=g, dtype=torch.float64)
     R = _random_rotations(1, 4)[0]
     s_true = 2.5 if with_scale else 1.0
     t = torch.tensor([0.3, -1.0, 2.0], dtype=torch.float64)
     dst = s_true * src @ R.T + t
-    s, Rh, th = umeyama(src, dst, with_scale=with_scale)
-    assert abs(float(s) - s_true) < 1e-10
+    Rh, th, *s = roma.rigid_points_registration(src, dst, compute_scaling=with_scale)
+    assert abs(float(s[0] if s else 1.0) - s_true) < 1e-10
     assert torch.allclose(Rh, R, atol=1e-10) and torch.allclose(th, t, atol=1e-10)
     # weights: a gross outlier with zero weight changes nothing
     dst2 = dst.clone()
     dst2[0] += 100.0
     w = torch.ones(50, dtype=torch.float64)
     w[0] = 0
-    _, Rw, tw = umeyama(src, dst2, w, with_scale=with_scale)
+    Rw, tw, *_ = roma.rigid_points_registration(src, dst2, weights=w, compute_scaling=with_scale)
     assert torch.allclose(Rw, R, atol=1e-10) and torch.allclose(tw, t, atol=1e-9)
 
 
@@ -149,7 +142,7 @@ def test_trajectory_errors_invariant_to_similarity():
 
     gt = make_trajectory("orbit", 12)
     S = np.eye(4)
-    S[:3, :3] = axis_angle_to_matrix(torch.tensor([0.2, -0.5, 0.1], dtype=torch.float64)).numpy()
+    S[:3, :3] = roma.rotvec_to_rotmat(torch.tensor([0.2, -0.5, 0.1], dtype=torch.float64)).numpy()
     S[:3, 3] = [1.0, 2.0, -3.0]
     est = S @ gt
     est[:, :3, 3] *= 0.5  # a global scale (and the similarity) leave every error at zero

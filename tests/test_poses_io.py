@@ -6,10 +6,10 @@ import json
 
 import numpy as np
 import pytest
+import roma
 import torch
 
 from gcrafter.poses.io import load_frames, load_masks, load_prediction, load_tracks
-from gcrafter.poses.rotations import axis_angle_to_matrix
 from gcrafter.poses.writers import COLMAP_PIXEL_OFFSET, write_colmap, write_ply, write_poses
 from tests.poses_fixtures import (
     qvec_to_rotmat,
@@ -23,7 +23,7 @@ from tests.poses_fixtures import (
 
 def _random_c2w(T: int, seed: int = 0) -> np.ndarray:
     g = torch.Generator().manual_seed(seed)
-    R = axis_angle_to_matrix(torch.randn(T, 3, generator=g, dtype=torch.float64) * 1.5).numpy()
+    R = roma.rotvec_to_rotmat(torch.randn(T, 3, generator=g, dtype=torch.float64) * 1.5).numpy()
     P = np.tile(np.eye(4), (T, 1, 1))
     P[:, :3, :3] = R
     P[:, :3, 3] = np.random.default_rng(seed).normal(size=(T, 3))

@@ -34,12 +34,6 @@ def test_exact_tracks_and_point_maps_recover_poses():
     assert np.allclose(est.result.c2w[0].numpy(), np.eye(4))  # gauge: frame 0 is the identity
 
 
-def test_adam_lbfgs_solver_reaches_the_same_poses():
-    c = clip("shake", FRAMES)
-    _, (rot, trans) = _solve(c, c.point_map, _tracks(c, per_window=40), solver="adam", adam_iters=40, lbfgs_iters=30, rotation="6d")
-    assert rot < 0.1 and trans < 0.01, (rot, trans)
-
-
 def test_noisy_point_maps_degrade_gracefully():
     c = clip("shake", FRAMES)
     tr = _tracks(c)
@@ -86,8 +80,8 @@ def test_focal_scale_is_recovered():
 def test_unknown_options_are_rejected():
     c = clip("orbit", FRAMES)
     tr = _tracks(c, per_window=10)
-    with pytest.raises(ValueError, match="solver"):
-        _solve(c, c.point_map, tr, solver="sgd")
+    with pytest.raises(ValueError, match="init"):
+        _solve(c, c.point_map, tr, init="random")
     with pytest.raises(ValueError, match="robust loss"):
         _solve(c, c.point_map, tr, loss="tukey")
 

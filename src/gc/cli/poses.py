@@ -65,12 +65,10 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--square-pixels", action="store_true", help="fit fx = fy")
     g.add_argument("--optimize-focal", action="store_true", help="optimise one shared focal scale")
     g.add_argument("--optimize-depth-scale", action="store_true", help="optimise a depth scale per frame (flicker)")
-    g.add_argument("--solver", default=PoseConfig.solver, choices=["lm", "adam"], help="Levenberg-Marquardt, or Adam then L-BFGS")
     g.add_argument("--loss", default=PoseConfig.loss, choices=["huber", "cauchy", "l2"], help="robust loss")
     g.add_argument("--delta", type=float, default=PoseConfig.delta, help="robust loss scale (pixels)")
     g.add_argument("--depth-weight", type=float, default=PoseConfig.depth_weight, help="weight of the relative-depth residual")
-    g.add_argument("--iters", type=int, default=None, help=f"LM iterations (default {PoseConfig.lm_iters}) or Adam iterations ({PoseConfig.adam_iters})")
-    g.add_argument("--lbfgs-iters", type=int, default=PoseConfig.lbfgs_iters, help="L-BFGS iterations after Adam (adam solver)")
+    g.add_argument("--iters", type=int, default=PoseConfig.lm_iters, help="Levenberg-Marquardt iterations at most")
     g = p.add_argument_group("point cloud")
     g.add_argument("--voxel-size", type=float, default=0.0, help="voxel edge (point-map units); 0 = ~2 px at the median depth")
     g.add_argument("--fuse-stride", type=int, default=1, help="use every n-th frame for the static cloud")
@@ -138,15 +136,9 @@ def run(args: argparse.Namespace) -> dict:
     K = _parse_K(args.K) if args.K else pred.K
     intr = "given" if args.K else args.intrinsics
     pose_cfg = PoseConfig(
-        solver=args.solver, loss=args.loss, delta=args.delta, depth_weight=args.depth_weight,
-        optimize_focal=args.optimize_focal, optimize_depth_scale=args.optimize_depth_scale,
-        lbfgs_iters=args.lbfgs_iters,
+        loss=args.loss, delta=args.delta, depth_weight=args.depth_weight, optimize_focal=args.optimize_focal,
+        optimize_depth_scale=args.optimize_depth_scale, lm_iters=args.iters,
     )
-    if args.iters is not None:
-        if args.solver == "lm":
-            pose_cfg.lm_iters = args.iters
-        else:
-            pose_cfg.adam_iters = args.iters
     cfg = ReconstructConfig(
         window=args.window, overlap=args.overlap, intrinsics=intr, square_pixels=args.square_pixels,
         dynamic_dilate=args.dynamic_dilate, max_tracks_per_window=args.max_tracks_per_window,

@@ -6,12 +6,12 @@ its two frames' unknowns); the normal equations are assembled per frame pair wit
 
 from __future__ import annotations
 
+import roma
 import torch
 from tqdm.auto import tqdm
 
 from .objective import PoseConfig, PoseState, state_residuals, total_cost
 from .residuals import Pairs, robust_weight
-from .rotations import axis_angle_to_matrix
 
 __all__ = ["solve_lm"]
 
@@ -39,7 +39,7 @@ def _local_index(pairs: Pairs, T: int, cfg: PoseConfig) -> tuple[torch.Tensor, i
 def _apply(state: PoseState, step: torch.Tensor, T: int, cfg: PoseConfig, scale: float) -> PoseState:
     """``state`` moved by the global increment ``step [D]``."""
     pose = step[: 6 * (T - 1)].reshape(T - 1, 6)
-    R = torch.cat([state.R[:1], axis_angle_to_matrix(pose[:, :3]) @ state.R[1:]])
+    R = torch.cat([state.R[:1], roma.rotvec_to_rotmat(pose[:, :3]) @ state.R[1:]])
     t = torch.cat([state.t[:1], state.t[1:] + scale * pose[:, 3:]])
     k = 6 * (T - 1)
     log_f = state.log_f

@@ -7,15 +7,19 @@ frame, scale from the point maps), so the ATE aligns camera centres with a sim3 
 from __future__ import annotations
 
 import numpy as np
+import roma
 import torch
 
-from .rotations import rotation_angle_deg, umeyama
-
-__all__ = ["align_sim3", "trajectory_errors"]
+__all__ = ["align_sim3", "rotation_angle_deg", "trajectory_errors"]
 
 
 def _t(x) -> torch.Tensor:
     return torch.as_tensor(np.asarray(x), dtype=torch.float64)
+
+
+def rotation_angle_deg(R: torch.Tensor) -> torch.Tensor:
+    """Rotation angle in degrees ``[...]`` of ``R [..., 3, 3]`` (via unit quaternions: robust near 0 and 180)."""
+    return torch.rad2deg(roma.rotmat_to_rotvec(R).norm(dim=-1))
 
 
 def align_sim3(est_c2w, gt_c2w) -> tuple[float, torch.Tensor, torch.Tensor]:
@@ -25,7 +29,7 @@ def align_sim3(est_c2w, gt_c2w) -> tuple[float, torch.Tensor, torch.Tensor]:
     if float((ce - ce.mean(0)).norm(dim=-1).max()) < 1e-12:  # no translation: rotation from frame 0
         R = gt[0, :3, :3] @ est[0, :3, :3].T
         return 1.0, R, cg.mean(0) - R @ ce.mean(0)
-    s, R, t = umeyama(ce, cg, with_scale=True)
+    R, t, s = roma.rigid_points_registration(ce, cg, compute_scaling=True)  # Umeyama sim3
     return float(s), R, t
 
 

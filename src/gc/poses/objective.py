@@ -1,7 +1,4 @@
-"""The pose objective: settings, optimisation state, residuals at a state and the robust cost.
-
-Shared by the Levenberg-Marquardt (``lm``) and first-order (``adam``) solvers.
-"""
+"""The pose objective: settings, optimisation state, residuals at a state and the robust cost (solved by ``lm``)."""
 
 from __future__ import annotations
 
@@ -19,21 +16,14 @@ __all__ = ["PoseConfig", "PoseState", "state_residuals", "pair_cost", "total_cos
 class PoseConfig:
     """Optimisation settings (angles in radians, translations in units of the median depth)."""
 
-    solver: str = "lm"  # "lm" (Levenberg-Marquardt) or "adam" (Adam, then L-BFGS)
     loss: str = "cauchy"  # "cauchy" (redescending: shrugs off unmasked movers), "huber" or "l2"
     delta: float = 1.0  # robust-loss scale (pixels)
     depth_weight: float = 0.1  # weight of the relative-depth residual (in focal-length pixels)
     init: str = "procrustes"  # "procrustes" (chained consecutive-frame fits) or "identity"
     optimize_focal: bool = False  # one shared focal scale on all frames' fx, fy
     optimize_depth_scale: bool = False  # one depth scale per frame (frame 0 fixed); absorbs flicker
-    lm_iters: int = 50
+    lm_iters: int = 50  # Levenberg-Marquardt iterations at most
     lm_tol: float = 1e-10  # stop when the relative cost decrease falls below this
-    rotation: str = "axis_angle"  # adam solver: "axis_angle" (increment on the initial rotation) or "6d"
-    adam_iters: int = 300
-    lr_rot: float = 2e-3
-    lr_trans: float = 2e-3
-    lr_scale: float = 1e-3
-    lbfgs_iters: int = 100  # adam solver: 0 disables the L-BFGS refinement
     chunk: int = 65536  # pairs per chunk when building the normal equations
     dtype: torch.dtype = torch.float64
 

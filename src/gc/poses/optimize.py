@@ -3,9 +3,9 @@
 Minimises ``sum rho(|r_ij|^2)`` over all ordered pairs of slots of every track row (see ``residuals``)
 over per-frame camera-to-world rotations and translations, optionally one shared focal scale and one
 depth scale per frame. Gauge: frame 0 is the identity (and keeps depth scale 1); the metric scale is the
-point maps'. Two torch solvers: ``lm`` (Levenberg-Marquardt on IRLS-weighted normal equations, the
-default: about 5-15 iterations; see ``lm``) and ``adam`` (Adam, then L-BFGS; see ``adam``).
-Initialisation chains closed-form Procrustes fits of consecutive frames' lifted 3D correspondences.
+point maps'. Solver: Levenberg-Marquardt on IRLS-weighted normal equations in torch (about 5-15
+iterations; see ``lm``). Initialisation chains closed-form Procrustes fits (``roma``'s Kabsch/Umeyama) of
+consecutive frames' lifted 3D correspondences.
 """
 
 from __future__ import annotations
@@ -14,15 +14,14 @@ import logging
 import time
 from dataclasses import asdict, dataclass, field
 
+import roma
 import torch
 
-from .adam import solve_adam
 from .intrinsics import focal_scale_intrinsics
 from .lm import solve_lm
 from .objective import PoseConfig, PoseState, pair_cost, state_residuals, total_cost
 from .observations import Observations
 from .residuals import Pairs, lift
-from .rotations import make_pose, umeyama
 
 __all__ = ["PoseConfig", "PoseResult", "init_poses", "optimize_poses"]
 
@@ -63,12 +62,12 @@ def init_poses(obs: Observations, K: torch.Tensor, min_matches: int = 6) -> tupl
             src, dst = src_all[sel], dst_all[sel]
             w = torch.ones(src.shape[0], dtype=dt)
             for _ in range(3):
-                _, R, tr = umeyama(src, dst, w)
+                R, tr = roma.rigid_points_registration(src, dst, weights=w)  # dst ~ R src + tr
                 res = (src @ R.T + tr - dst).norm(dim=-1)
                 w = (res <= 3.0 * res[w > 0].median() + 1e-12).to(dt)
                 if int(w.sum()) < min_matches:
                     break
-            rel = make_pose(R, tr)
+            rel = roma.Rigid(R, tr).to_homogeneous()  # [4, 4]
         c2w.append(c2w[-1] @ rel)
         rel_prev = rel
     return torch.stack(c2w), fallback  # [T, 4, 4]
@@ -98,12 +97,7 @@ def optimize_poses(obs: Observations, K: torch.Tensor, cfg: PoseConfig | None = 
     pairs = Pairs.from_obs(obs)
     state = PoseState(init[:, :3, :3].clone(), init[:, :3, 3].clone(), torch.zeros(T, dtype=cfg.dtype), torch.zeros((), dtype=cfg.dtype))
     loss_init = total_cost(state, pairs, K0, cfg)
-    if cfg.solver == "lm":
-        state, history = solve_lm(state, pairs, K0, cfg, scene_scale, progress, cost=loss_init)
-    elif cfg.solver == "adam":
-        state, history = solve_adam(state, pairs, K0, cfg, scene_scale, progress)
-    else:
-        raise ValueError(f"unknown solver {cfg.solver!r}: expected lm or adam")
+    state, history = solve_lm(state, pairs, K0, cfg, scene_scale, progress, cost=loss_init)
     with torch.no_grad():  # one residual pass: the final cost (as total_cost sums it) and the pixel errors
         cost, pix = 0.0, []
         for a in range(0, pairs.num, cfg.chunk):
@@ -112,7 +106,7 @@ def optimize_poses(obs: Observations, K: torch.Tensor, cfg: PoseConfig | None = 
             pix.append(torch.where(front, r[:, :2].norm(dim=-1), torch.full_like(r[:, 0], float("inf"))))
         loss_final = cost / max(pairs.num, 1)
         err = torch.cat(pix) if pix else torch.zeros(0, dtype=cfg.dtype)
-    c2w = make_pose(state.R, state.t)  # [T, 4, 4]
+    c2w = roma.Rigid(state.R, state.t).to_homogeneous()  # [T, 4, 4]
     stats = {
         "frames": T,
         "rows": obs.num_rows,

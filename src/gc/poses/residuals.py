@@ -10,10 +10,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass, fields
 
+import roma
 import torch
 
 from .observations import Observations
-from .rotations import rotate_axis_angle
 
 __all__ = ["Pairs", "lift", "pair_residuals", "robust_loss", "robust_weight"]
 
@@ -90,10 +90,10 @@ def pair_residuals(
     """
     Xw = _apply_rot(R_i, lift(pairs.uv_i, pairs.z_i * s_i, K_i))  # [P, 3]
     if w_i is not None:
-        Xw = rotate_axis_angle(w_i, Xw)
+        Xw = _apply_rot(roma.rotvec_to_rotmat(w_i), Xw)  # [P, 3]
     d = Xw + t_i - t_j  # [P, 3] world offset from camera j
     if w_j is not None:
-        d = rotate_axis_angle(-w_j, d)
+        d = _apply_rot(roma.rotvec_to_rotmat(-w_j), d)
     Xj = _apply_rot_t(R_j, d)  # [P, 3] in camera j
     zj = Xj[:, 2]
     front = zj > 1e-9

@@ -13,14 +13,29 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import roma
 import torch
 
 from ..export.ply import write_ply as export_ply
-from .rotations import invert_pose, matrix_to_quaternion
 
-__all__ = ["write_colmap", "write_poses", "write_ply", "write_reconstruction", "COLMAP_PIXEL_OFFSET"]
+__all__ = ["write_colmap", "write_poses", "write_ply", "write_reconstruction", "colmap_quaternion", "COLMAP_PIXEL_OFFSET"]
 
 COLMAP_PIXEL_OFFSET = 0.5  # COLMAP principal point = ours + 0.5 (pixel-centre convention)
+
+
+def colmap_quaternion(R: torch.Tensor) -> torch.Tensor:
+    """Rotations ``[..., 3, 3]`` -> unit quaternions in COLMAP's order ``(qw, qx, qy, qz)`` ``[..., 4]``, ``qw >= 0``.
+
+    ``roma`` returns ``(qx, qy, qz, qw)``; COLMAP's ``images.txt`` wants the scalar first.
+    """
+    q = roma.quat_xyzw_to_wxyz(roma.rotmat_to_unitquat(R))  # [..., 4]
+    return torch.where(q[..., :1] < 0, -q, q)
+
+
+def _w2c(c2w: np.ndarray) -> torch.Tensor:
+    """World-to-camera ``[T, 4, 4]`` of rigid camera-to-world ``c2w [T, 4, 4]`` (``R^T``, ``-R^T t``)."""
+    P = torch.from_numpy(c2w)
+    return roma.Rigid(P[:, :3, :3], P[:, :3, 3]).inverse().to_homogeneous()
 
 
 def _atomic_write_text(path: Path, text: str) -> None:
@@ -66,8 +81,8 @@ def write_colmap(
         lines.append(f"{c + 1} PINHOLE {width} {height} {fx:.10g} {fy:.10g} {cx + COLMAP_PIXEL_OFFSET:.10g} "
                      f"{cy + COLMAP_PIXEL_OFFSET:.10g}")
     _atomic_write_text(folder / "cameras.txt", "\n".join(lines) + "\n")
-    w2c = invert_pose(torch.from_numpy(c2w))
-    q = matrix_to_quaternion(w2c[:, :3, :3]).numpy()  # [T, 4] qw qx qy qz
+    w2c = _w2c(c2w)  # [T, 4, 4]
+    q = colmap_quaternion(w2c[:, :3, :3]).numpy()  # [T, 4] qw qx qy qz
     tr = w2c[:, :3, 3].numpy()
     lines = [
         "# Image list with two lines of data per image:",
@@ -99,7 +114,7 @@ def write_poses(path_stem: str | Path, c2w: np.ndarray, K: np.ndarray, names: li
     """``<stem>.npz`` (``c2w``, ``w2c`` [T, 4, 4], ``K`` [T, 4], ``names``) and ``<stem>.json`` (same, lists)."""
     stem = Path(path_stem)
     c2w = np.asarray(c2w, np.float64)
-    w2c = invert_pose(torch.from_numpy(c2w)).numpy()
+    w2c = _w2c(c2w).numpy()
     K = np.broadcast_to(np.asarray(K, np.float64).reshape(-1, 4), (len(names), 4))
     arrays = {"c2w": c2w, "w2c": w2c, "K": np.array(K), "names": np.array(names), "image_size": np.array([height, width])}
     for k, v in (extra or {}).items():
