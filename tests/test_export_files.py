@@ -1,4 +1,4 @@
-"""Exports: streamed npz (np.load alone), binary PLY (header parse), disparity video."""
+"""Exports: streamed npz (np.load alone), the Prediction read back, binary PLY (header parse), disparity video."""
 
 from __future__ import annotations
 
@@ -8,6 +8,8 @@ import pytest
 import torch
 
 from gcrafter.export import (
+    Prediction,
+    PredictionError,
     StreamingNpzWriter,
     colorize_disparity,
     disparity_range,
@@ -15,6 +17,7 @@ from gcrafter.export import (
     read_npz_header,
     read_ply,
     read_ply_header,
+    read_prediction,
     write_disparity_video,
     write_ply,
 )
@@ -72,6 +75,38 @@ def test_compressed_npz(tmp_path):
     with StreamingNpzWriter(tmp_path / "c.npz", 4, 6, 8, compress=True) as w:
         w.write(0, pts, mask)
     np.testing.assert_array_equal(np.load(tmp_path / "c.npz")["mask"], mask.numpy())
+
+
+def test_one_prediction_type_read_from_the_writer_output(tmp_path):
+    import gcrafter.eval as ev
+    import gcrafter.poses as po
+
+    assert ev.Prediction is po.Prediction is Prediction  # evaluation and poses share the type
+    pts, mask = (x.numpy() for x in _points(T=3))
+    with StreamingNpzWriter(tmp_path / "p.npz", 3, 6, 8) as w:
+        w.write(0, pts, mask)
+        w.add_array("focal", np.array([5.0, 6.0, 7.0]))
+    pred = read_prediction(tmp_path / "p.npz", intrinsics=True)
+    assert pred.kind == "point_map" and pred.values.dtype == np.float32 and pred.point_map is pred.values
+    assert np.allclose(pred.values, pts.astype(np.float16).astype(np.float32)) and np.array_equal(pred.mask, mask)
+    assert np.allclose(pred.K[1], [6.0, 6.0, 3.5, 2.5]) and pred.path == tmp_path / "p.npz"
+    assert read_prediction(tmp_path / "p.npz").K is None  # intrinsics only when asked for
+    np.savez(tmp_path / "d.npz", disparity=np.ones((3, 6, 8), np.float16))
+    d = read_prediction(tmp_path / "d.npz")
+    assert d.kind == "disparity" and d.mask is None and d.values.dtype == np.float32
+    with pytest.raises(PredictionError, match="not a point map"):
+        _ = d.point_map
+    with pytest.raises(PredictionError, match="missing key 'point_map'"):
+        read_prediction(tmp_path / "d.npz", kinds=("point_map",))
+    np.savez(tmp_path / "one.npz", point_map=pts[0], mask=mask[0])
+    assert read_prediction(tmp_path / "one.npz", single_frame=True).values.shape == (1, 6, 8, 3)
+    with pytest.raises(PredictionError, match=r"expected \[T, H, W, 3\]"):
+        read_prediction(tmp_path / "one.npz")
+    np.savez(tmp_path / "int.npz", depth=np.ones((3, 6, 8), np.int32))
+    with pytest.raises(PredictionError, match="expected a float array"):
+        read_prediction(tmp_path / "int.npz")
+    with pytest.raises(PredictionError, match="not found"):
+        read_prediction(tmp_path / "nope.npz")
 
 
 def test_ply_binary_little_endian(tmp_path):

@@ -99,7 +99,7 @@ def evaluate_clip(pred: Prediction, gt: GTClip, cfg: ProtocolConfig, device: str
     valid = gt.valid_mask.to(device)
     # invalid GT pixels never enter the fits (released: filtered out); neutral values keep 0 * weight finite
     gt_pts = torch.where(valid[..., None], gt.point_map.to(device), gt.point_map.new_tensor([0.0, 0.0, 1.0]).to(device))
-    valid, gt_pts, values = pack_valid(valid, gt_pts, pred.values.to(device))
+    valid, gt_pts, values = pack_valid(valid, gt_pts, torch.as_tensor(pred.values).to(device))
     if pred.kind == "point_map":
         e = point_map_errors(values, gt_pts, valid, use_weight=cfg.use_weight)
         out["point"] = _clip_mean(e, POINT_KEYS) | {"scale_p": float(e["scale_p"]), "scale_d": float(e["scale_d"])}

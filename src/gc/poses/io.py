@@ -6,12 +6,12 @@ Every error names the file or key and what was expected, in one line.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from ..export.prediction import Prediction, PredictionError, read_prediction
 from .tracks import Tracks
 
 __all__ = [
@@ -30,67 +30,24 @@ log = logging.getLogger(__name__)
 IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
 
 
-@dataclass
-class Prediction:
-    """``point_map [T, H, W, 3]`` float32, ``mask [T, H, W]`` bool, optional ``K [T, 4]`` pixels."""
-
-    point_map: np.ndarray
-    mask: np.ndarray
-    K: np.ndarray | None
-    path: Path
-
-
-def _intrinsics_from_npz(z, T: int, H: int, W: int, path: Path) -> np.ndarray | None:
-    """``K [T, 4]`` from an ``intrinsics``/``K`` key ([4], [T, 4], [3, 3] or [T, 3, 3]) or a ``focal`` key."""
-    for key in ("intrinsics", "K"):
-        if key in z.files:
-            a = np.asarray(z[key], np.float64)
-            if a.shape in ((3, 3), (T, 3, 3)):
-                a = np.stack([a[..., 0, 0], a[..., 1, 1], a[..., 0, 2], a[..., 1, 2]], -1)
-            if a.shape == (4,):
-                a = np.broadcast_to(a, (T, 4))
-            if a.shape != (T, 4):
-                raise ValueError(f"{path}: key {key!r} has shape {a.shape}; expected [4], [{T}, 4], [3, 3] or [{T}, 3, 3]")
-            return np.array(a)
-    if "focal" in z.files:
-        f = np.asarray(z["focal"], np.float64).reshape(-1)
-        if f.size not in (1, T):
-            raise ValueError(f"{path}: key 'focal' has {f.size} values; expected 1 or {T} (one per frame)")
-        f = np.broadcast_to(f, (T,))
-        return np.stack([f, f, np.full(T, (W - 1) / 2.0), np.full(T, (H - 1) / 2.0)], -1)
-    return None
-
-
 def load_prediction(path: str | Path) -> Prediction:
-    """Read an inference result: ``point_map`` float [T, H, W, 3] and ``mask`` bool [T, H, W] (npz)."""
+    """Read an inference result: ``point_map`` float [T, H, W, 3] and ``mask`` bool [T, H, W] (npz).
+
+    ``mask`` comes back as the valid pixels: the file's mask (all pixels without one) where the point is
+    finite with positive depth. ``K [T, 4]`` from the file's ``intrinsics``/``K``/``focal`` keys, or None.
+    """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"prediction file not found: {path}")
-    try:
-        z = np.load(path, allow_pickle=False)
-    except Exception as e:  # noqa: BLE001 - any unreadable file gets the same one-line message
-        raise ValueError(f"{path}: not a readable .npz file ({e})") from e
-    if "point_map" not in z.files:
-        raise ValueError(f"{path}: missing key 'point_map' (expected float [T, H, W, 3]); keys are {sorted(z.files)}")
-    pm = np.asarray(z["point_map"], np.float32)
-    if pm.ndim == 3 and pm.shape[-1] == 3:
-        pm = pm[None]
-    if pm.ndim != 4 or pm.shape[-1] != 3:
-        raise ValueError(f"{path}: 'point_map' has shape {pm.shape}; expected [T, H, W, 3]")
-    T, H, W, _ = pm.shape
-    if "mask" in z.files:
-        mask = np.asarray(z["mask"]).astype(bool)
-        if mask.ndim == 2:
-            mask = mask[None]
-        if mask.shape != (T, H, W):
-            raise ValueError(f"{path}: 'mask' has shape {mask.shape}; expected [{T}, {H}, {W}] like 'point_map'")
-    else:
+    pred = read_prediction(path, kinds=("point_map",), single_frame=True, intrinsics=True)
+    pm = pred.point_map  # [T, H, W, 3] float32
+    if pred.mask is None:
         log.warning("%s: no 'mask' key; every pixel with finite positive depth is used", path)
-        mask = np.ones((T, H, W), bool)
-    mask &= np.isfinite(pm).all(-1) & (pm[..., 2] > 0)
-    if not mask.any():
-        raise ValueError(f"{path}: no valid pixel (mask empty or depth not positive)")
-    return Prediction(pm, mask, _intrinsics_from_npz(z, T, H, W, path), path)
+        pred.mask = np.ones(pm.shape[:3], bool)
+    pred.mask &= np.isfinite(pm).all(-1) & (pm[..., 2] > 0)
+    if not pred.mask.any():
+        raise PredictionError(f"{path}: no valid pixel (mask empty or depth not positive)")
+    return pred
 
 
 def _image_files(folder: Path) -> list[Path]:
