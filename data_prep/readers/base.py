@@ -88,11 +88,16 @@ class Reader(ABC):
         log.warning("%s: skipping %s (%s)", self.name, what, reason)
         self.skipped.append((str(what), reason))
 
+    def layout_error(self, missing: Path | str, why: str = "") -> LayoutError:
+        """A :class:`LayoutError` naming this reader's layout, its root and the first missing path."""
+        extra = f" ({why})" if why else ""
+        return LayoutError(f"{self.name}: expected layout {self.layout!r} under {self.root}; missing: {missing}{extra}")
+
     def require(self, *paths: Path) -> None:
         """Raise :class:`LayoutError` naming the layout and the first path in ``paths`` that is missing."""
         for p in paths:
             if not Path(p).exists():
-                raise LayoutError(f"{self.name}: expected layout {self.layout!r} under {self.root}; missing: {p}")
+                raise self.layout_error(p)
 
     @abstractmethod
     def check_layout(self) -> None:

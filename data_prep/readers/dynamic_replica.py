@@ -93,7 +93,7 @@ class DynamicReplicaReader(Reader):
             with gzip.open(path, "rt", encoding="utf8") as f:
                 annos = json.load(f)
         except FileNotFoundError as e:
-            raise LayoutError(f"{self.name}: expected layout {self.layout!r} under {self.root}; missing: {path}") from e
+            raise self.layout_error(path) from e
         except (OSError, ValueError, EOFError) as e:
             raise LayoutError(f"{path}: not a gzipped JSON list of frame annotations ({e})") from e
         if not isinstance(annos, list):

@@ -108,7 +108,7 @@ class MatrixCityReader(Reader):
                 try:
                     meta = json.loads(tf.read_text())
                 except FileNotFoundError as e:
-                    raise LayoutError(f"{self.name}: expected layout {self.layout!r}; missing: {tf}") from e
+                    raise self.layout_error(tf) from e
                 except ValueError as e:
                     raise LayoutError(f"{tf}: not valid JSON ({e})") from e
                 cam = {k: meta[k] for k in ("camera_angle_x", "fl_x", "fl_y", "cx", "cy", "w", "h") if k in meta}

@@ -23,8 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ._files_b import as_bool, layout_error, numbered_files, read_json
 from .base import CorruptFrame, RawFrame, Reader, SequenceRef, safe_name
+from .files import as_bool, numbered_files, read_json
 from .io import read_exr, read_rgb
 
 
@@ -68,7 +68,7 @@ class MVSSynthReader(Reader):
         self.require(self.base)
         dirs = self._sequence_dirs()
         if not dirs:
-            raise layout_error(self, self.base / "<NNNN>" / "images", "no sequence folder")
+            raise self.layout_error(self.base / "<NNNN>" / "images", "no sequence folder")
         for d in dirs:
             self.require(d / "depths", d / "poses")
 

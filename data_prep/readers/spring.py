@@ -23,8 +23,8 @@ import cv2
 import h5py
 import numpy as np
 
-from ._files_b import as_bool, disparity_to_z, layout_error, numbered_files, read_label_png, read_numbers
 from .base import CorruptFrame, RawFrame, Reader, SequenceRef, safe_name
+from .files import as_bool, disparity_to_z, numbered_files, read_label_png, read_numbers
 from .io import read_rgb
 
 _FRAME = r"frame_left_(\d+)\.png"
@@ -54,7 +54,7 @@ class SpringReader(Reader):
         self.require(self.base)
         dirs = [d for d in self._sequence_dirs() if (d / "frame_left").is_dir()]
         if not dirs:
-            raise layout_error(self, self.base / "<NNNN>" / "frame_left", "no sequence folder")
+            raise self.layout_error(self.base / "<NNNN>" / "frame_left", "no sequence folder")
         for d in dirs:
             need = [d / "disp1_left", d / "cam_data" / "intrinsics.txt"]
             if self.use_skymap:

@@ -39,8 +39,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ._files_b import as_bool, layout_error, ray_to_z, read_json, read_numbers
 from .base import CorruptFrame, RawFrame, Reader, SequenceRef, safe_name
+from .files import as_bool, ray_to_z, read_json, read_numbers
 from .io import read_png_uint16, read_rgb
 
 DEPTH_KINDS = ("ray", "z")
@@ -88,7 +88,7 @@ class Structured3DReader(Reader):
     def check_layout(self) -> None:
         self.require(self.base)
         if not any(self.base.glob("scene_*")):
-            raise layout_error(self, self.base / "scene_XXXXX", "no scene folder")
+            raise self.layout_error(self.base / "scene_XXXXX", "no scene folder")
         for _, folder in self._folders():
             views = sorted(p for p in folder.iterdir() if p.is_dir())
             if views:
@@ -96,7 +96,7 @@ class Structured3DReader(Reader):
                 self.require(v / "rgb_rawlight.png", v / "depth.png", v / "camera_pose.txt")
                 return
         cfg = self.configs[0] if self.configs else "full"
-        raise layout_error(self, self.base / "scene_XXXXX/2D_rendering/<roomID>/perspective" / cfg / "<posID>",
+        raise self.layout_error(self.base / "scene_XXXXX/2D_rendering/<roomID>/perspective" / cfg / "<posID>",
                            "no perspective view")
 
     def sequences(self) -> list[SequenceRef]:

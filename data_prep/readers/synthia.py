@@ -20,8 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ._files_b import layout_error, numbered_files, read_numbers
 from .base import CorruptFrame, RawFrame, Reader, SequenceRef, safe_name
+from .files import numbered_files, read_numbers
 from .io import read_png_uint16, read_rgb
 
 
@@ -54,7 +54,7 @@ class SynthiaReader(Reader):
         self.require(self.root)
         dirs = self._sequence_dirs()
         if not dirs:
-            raise layout_error(self, self.root / "SYNTHIA-SEQS-XX-<WEATHER>", "no sequence folder")
+            raise self.layout_error(self.root / "SYNTHIA-SEQS-XX-<WEATHER>", "no sequence folder")
         for d in dirs:
             self.require(d / "RGB" / self.stereo, d / "Depth" / self.stereo, d / "CameraParams" / "intrinsics.txt")
 

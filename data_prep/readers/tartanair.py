@@ -18,8 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ._files_b import layout_error, numbered_files
 from .base import CorruptFrame, RawFrame, Reader, SequenceRef, safe_name
+from .files import numbered_files
 from .io import read_rgb
 
 
@@ -60,7 +60,7 @@ class TartanAirReader(Reader):
         self.require(self.root)
         trajs = self._trajectories()
         if not trajs:
-            raise layout_error(self, self.root / f"<env>/{self.levels[0] if self.levels else 'Easy'}/<Pxxx>/image_{self.camera}",
+            raise self.layout_error(self.root / f"<env>/{self.levels[0] if self.levels else 'Easy'}/<Pxxx>/image_{self.camera}",
                                "no trajectory folder")
         for t in trajs:
             self.require(t / f"depth_{self.camera}")

@@ -20,8 +20,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._files_b import as_bool, layout_error, numbered_files, read_json, read_label_png
 from .base import CorruptFrame, RawFrame, Reader, SequenceRef
+from .files import as_bool, numbered_files, read_json, read_label_png
 from .io import read_exr, read_rgb
 
 
@@ -52,7 +52,7 @@ class UrbanSynReader(Reader):
     def check_layout(self) -> None:
         self.require(self.root, self.root / "rgb", self.root / "depth", self.root / "ss", self.root / "camera_metadata.json")
         if not numbered_files(self.root / "rgb", r"rgb_(\d+)\.png"):
-            raise layout_error(self, self.root / "rgb" / "rgb_FFFF.png", "no RGB frame")
+            raise self.layout_error(self.root / "rgb" / "rgb_FFFF.png", "no RGB frame")
 
     def sequences(self) -> list[SequenceRef]:
         self.check_layout()

@@ -19,8 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ._files_b import layout_error, numbered_files
 from .base import CorruptFrame, RawFrame, Reader, SequenceRef, safe_name
+from .files import numbered_files
 from .io import read_png_uint16, read_rgb
 
 _COLUMNS = ("frame", "cameraID", "K[0,0]", "K[1,1]", "K[0,2]", "K[1,2]")
@@ -76,7 +76,7 @@ class VKITTI2Reader(Reader):
         self.require(self.root)
         rels = self._variation_dirs()
         if not rels:
-            raise layout_error(self, self.root / "Scene<NN>" / "<variation>" / "frames" / "rgb", "no variation folder")
+            raise self.layout_error(self.root / "Scene<NN>" / "<variation>" / "frames" / "rgb", "no variation folder")
         for rel in rels:
             self.require(self._find(f"{rel}/frames/depth"), self._find(f"{rel}/intrinsic.txt"))
 

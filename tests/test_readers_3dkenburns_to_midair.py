@@ -1,5 +1,5 @@
 """Readers of 3DKenBurns, DynamicReplica, GTA-SfM, Hypersim, IRS, MatrixCity and MidAir on tiny raw trees
-written in each dataset's own format (tests/readers_a_fixtures.py), plus the shared image I/O helpers."""
+written in each dataset's own format (tests/reader_fixtures_3dkenburns_to_midair.py), plus the shared image I/O helpers."""
 
 from __future__ import annotations
 
@@ -21,7 +21,7 @@ from data_prep.readers.io import (
     write_exr,
     write_png_float16,
 )
-from tests.readers_a_fixtures import WRITERS, Tree, ray_norm, write_hypersim, write_midair
+from tests.reader_fixtures_3dkenburns_to_midair import WRITERS, Tree, ray_norm, write_hypersim, write_midair
 
 DATASETS_A = sorted(WRITERS)
 

@@ -1,5 +1,5 @@
 """Readers for mvs_synth, spring, structured3d, synthia, tartanair, urbansyn and vkitti2 on tiny trees written
-in each dataset's own layout and formats (see ``tests/readers_b_fixtures.py``)."""
+in each dataset's own layout and formats (see ``tests/reader_fixtures_mvs_synth_to_vkitti2.py``)."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ from data_prep.readers import CorruptFrame, LayoutError, get_reader, safe_name
 from data_prep.readers.structured3d import depth_kind_evidence
 from gcrafter.data.codec import decode_depth, decode_depth_png, decode_meta, decode_rgb_jpeg
 from gcrafter.geometry import cover_crop_params
-from tests.readers_b_fixtures import (
+from tests.reader_fixtures_mvs_synth_to_vkitti2 import (
     NORMAL,
     WRITERS,
     Truth,

@@ -16,7 +16,7 @@ from data_prep.__main__ import main
 from gcrafter.data.codec import decode_depth, decode_depth_png, decode_meta, decode_rgb_jpeg
 from gcrafter.data.resample import nearest_indices
 from gcrafter.geometry import cover_crop_params
-from tests.readers_a_fixtures import WRITERS
+from tests.reader_fixtures_3dkenburns_to_midair import WRITERS
 
 H, W, CLIP = 32, 64, 2
 

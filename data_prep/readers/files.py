@@ -1,6 +1,6 @@
-"""Small file helpers shared by the mvs_synth, spring, structured3d, synthia, tartanair, urbansyn and vkitti2
-readers: numbered-file listing, text/JSON/label-PNG loading that raises :class:`CorruptFrame` naming the path,
-and ray/disparity -> planar z through :mod:`gcrafter.geometry.points`."""
+"""File helpers shared by the readers: numbered-file listing, text/JSON/label-PNG loading that raises
+:class:`CorruptFrame` naming the path, ray/disparity -> planar z through :mod:`gcrafter.geometry.points`,
+and boolean options given as text."""
 
 from __future__ import annotations
 
@@ -14,12 +14,11 @@ import torch
 
 from gcrafter.geometry.points import disparity_to_depth, ray_distance_to_depth
 
-from .base import CorruptFrame, LayoutError
+from .base import CorruptFrame
 
 __all__ = [
     "as_bool",
     "disparity_to_z",
-    "layout_error",
     "numbered_files",
     "ray_to_z",
     "read_json",
@@ -40,12 +39,6 @@ def numbered_files(folder: Path, pattern: str) -> dict[int, str]:
         if m:
             found[int(m.group(1))] = p.name
     return dict(sorted(found.items()))
-
-
-def layout_error(reader, missing: Path | str, why: str = "") -> LayoutError:
-    """A :class:`LayoutError` in the same words as ``Reader.require`` (layout, root, first missing path)."""
-    extra = f" ({why})" if why else ""
-    return LayoutError(f"{reader.name}: expected layout {reader.layout!r} under {reader.root}; missing: {missing}{extra}")
 
 
 def read_json(path: Path) -> dict:
