@@ -11,7 +11,7 @@ Every measurement runs in its own subprocess on the same model (seeded) and the 
 * ``bare``: the same task's forward and objective in a plain loop (``make_targets``, AdamW, clipping).
 
 Step time is the median interval between consecutive step starts after ``--warmup`` steps, as wall time
-and as process CPU time (robust to a shared machine). Peak memory is the subprocess's peak RSS above its
+and as process CPU time (robust to other load on the CPU). Peak memory is the subprocess's peak RSS above its
 RSS after setup (CPU) or ``torch.cuda.max_memory_allocated`` (CUDA). Prints a table; the last line is one
 JSON object.
 """

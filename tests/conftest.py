@@ -1,4 +1,4 @@
-"""Shared pytest setup: repo root on sys.path (so ``tests.<area>_fixtures`` import), quiet threads."""
+"""Shared pytest setup: repo root on sys.path (so ``tests.<topic>_fixtures`` import), quiet threads."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Test helpers of the training-data area: a tiny in-memory reader and shard-set builders."""
+"""Training-data test fixtures: a tiny in-memory reader and shard-set builders."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Test helpers of the pipeline area: tiny released-layout components, a content-dependent prior, videos."""
+"""Inference-pipeline test fixtures: tiny released-layout components, a content-dependent prior, videos."""
 
 from __future__ import annotations
 

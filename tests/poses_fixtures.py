@@ -1,4 +1,4 @@
-"""Shared helpers for the pose tests: cached synthetic clips, COLMAP/PLY readers, writers of inputs."""
+"""Pose test fixtures: cached synthetic clips, COLMAP/PLY readers, writers of inputs."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from gcrafter.poses.synthetic import SyntheticClip, render_clip
 
 @pytest.fixture
 def one_thread():
-    """Run a test with one torch thread (small tensors: threads only add overhead on shared CPUs)."""
+    """Run a test with one torch thread (small tensors: more threads only add overhead)."""
     n = torch.get_num_threads()
     torch.set_num_threads(1)
     yield
@@ -24,7 +24,7 @@ def one_thread():
 
 @functools.lru_cache(maxsize=8)
 def clip(trajectory: str = "orbit", frames: int = 16, moving_object: bool = True, height: int = 96, width: int = 128) -> SyntheticClip:
-    """A rendered clip, cached for the session (do not modify the arrays)."""
+    """A rendered clip, cached for the whole test run (the arrays are read-only)."""
     c = render_clip(trajectory, frames, height=height, width=width, moving_object=moving_object)
     for a in (c.frames, c.depth, c.point_map, c.mask, c.dynamic, c.c2w):
         a.setflags(write=False)

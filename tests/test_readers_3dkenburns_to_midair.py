@@ -1,5 +1,5 @@
 """Readers of 3DKenBurns, DynamicReplica, GTA-SfM, Hypersim, IRS, MatrixCity and MidAir on tiny raw trees
-written in each dataset's own format (tests/reader_fixtures_3dkenburns_to_midair.py), plus the shared image I/O helpers."""
+written in each dataset's own format (tests/reader_fixtures_3dkenburns_to_midair.py), plus the shared image I/O functions."""
 
 from __future__ import annotations
 
@@ -273,7 +273,7 @@ def test_exr_round_trip_channels_and_half(tmp_path):
         read_exr(tmp_path / "missing.exr")
 
 
-def test_png_helpers(tmp_path):
+def test_png_depth_and_rgb_readers(tmp_path):
     z = np.array([[0.0, 1.5, 65504.0], [np.inf, 1e-3, 123.25]], np.float32)
     write_png_float16(tmp_path / "d.png", z)
     np.testing.assert_array_equal(read_png_float16(tmp_path / "d.png"), z.astype(np.float16).astype(np.float32))

@@ -1,4 +1,4 @@
-"""Test helpers of the UNet area: tiny configs, a point-map VAE export, batches in the batch contract."""
+"""UNet test fixtures: tiny configs, a point-map VAE export, batches in the batch contract."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ from gcrafter.models.unet import tiny_unet_config
 from tests.vae_fixtures import TINY_PMAP_VAE  # noqa: F401  (re-exported for the UNet tests)
 from tests.vae_fixtures import TINY_SVD as VAE_TINY_SVD
 
-TINY_SVD = {  # the VAE area's tiny SVD parts plus a tiny CLIP image encoder
+TINY_SVD = {  # the VAE tests' tiny SVD parts plus a tiny CLIP image encoder
     **VAE_TINY_SVD,
     "tiny_image_encoder": {
         "hidden_size": 32, "intermediate_size": 37, "projection_dim": 32, "num_hidden_layers": 1,

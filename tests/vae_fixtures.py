@@ -1,4 +1,4 @@
-"""Test helpers of the VAE area: tiny configs, hand-made batches in the batch contract, Hydra helpers."""
+"""VAE test fixtures: tiny configs, hand-made batches in the batch contract, Hydra config composition."""
 
 from __future__ import annotations
 
@@ -129,7 +129,7 @@ def released_state_dict_keys(cfg: dict) -> set[str]:
     return {k.replace("..", ".") for k in keys}
 
 
-# -- Hydra helpers -------------------------------------------------------------------------------------
+# -- Hydra composition -------------------------------------------------------------------------------------
 
 CONF_DIR = __import__("pathlib").Path(__file__).resolve().parents[1] / "conf"
 ABLATION_ROWS = ("r1_cuboid", "r2_decoupled", "r3_no_ms", "r4_full", "r5_no_alignment")

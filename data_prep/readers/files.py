@@ -1,4 +1,4 @@
-"""File helpers shared by the readers: numbered-file listing, text/JSON/label-PNG loading that raises
+"""File reading shared by the readers: numbered-file listing, text/JSON/label-PNG loading that raises
 :class:`CorruptFrame` naming the path, ray/disparity -> planar z through :mod:`gcrafter.geometry.points`,
 and boolean options given as text."""
 
