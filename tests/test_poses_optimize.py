@@ -30,7 +30,8 @@ def test_exact_tracks_and_point_maps_recover_poses():
     est, (rot, trans) = _solve(c, c.point_map, _tracks(c))
     assert rot < 0.05 and trans < 0.005, (rot, trans)
     assert est.stats["reproj_median_px"] < 0.05
-    assert est.stats["iterations"] <= 50 and est.stats["loss_final"] <= est.stats["loss_init"]
+    assert 0 < est.stats["iterations"] <= 15  # converged well before the cap of 50 (the LM stopping rule)
+    assert est.stats["loss_final"] <= est.stats["loss_init"]
     assert np.allclose(est.result.c2w[0].numpy(), np.eye(4))  # gauge: frame 0 is the identity
 
 
