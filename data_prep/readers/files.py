@@ -24,6 +24,7 @@ __all__ = [
     "read_json",
     "read_label_png",
     "read_numbers",
+    "subfolders",
 ]
 
 
@@ -39,6 +40,14 @@ def numbered_files(folder: Path, pattern: str) -> dict[int, str]:
         if m:
             found[int(m.group(1))] = p.name
     return dict(sorted(found.items()))
+
+
+def subfolders(folder: Path, with_child: str | None = None) -> list[Path]:
+    """Sorted sub-folders of ``folder`` (those holding a ``with_child`` folder, when given); empty if
+    ``folder`` does not exist."""
+    if not folder.is_dir():
+        return []
+    return sorted(p for p in folder.iterdir() if p.is_dir() and (with_child is None or (p / with_child).is_dir()))
 
 
 def read_json(path: Path) -> dict:

@@ -48,6 +48,7 @@ import torch
 from gcrafter.geometry import ray_distance_to_depth
 
 from .base import CorruptFrame, LayoutError, RawFrame, Reader, SequenceRef, safe_name
+from .files import subfolders
 from .io import read_rgb
 
 log = logging.getLogger(__name__)
@@ -119,9 +120,7 @@ class HypersimReader(Reader):
 
     # ---- listing -------------------------------------------------------------------------------
     def _scenes(self) -> list[Path]:
-        if not self.root.is_dir():
-            return []
-        return sorted(p for p in self.root.iterdir() if p.is_dir() and (p / "images").is_dir())
+        return subfolders(self.root, "images")
 
     def check_layout(self) -> None:
         self.require(self.root)

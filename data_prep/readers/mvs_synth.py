@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from .base import CorruptFrame, RawFrame, Reader, SequenceRef, safe_name
-from .files import as_bool, numbered_files, read_json
+from .files import as_bool, numbered_files, read_json, subfolders
 from .io import read_exr, read_rgb
 
 
@@ -60,9 +60,7 @@ class MVSSynthReader(Reader):
         self.options["resolution"] = resolution  # the folder actually read, recorded in the manifest
 
     def _sequence_dirs(self) -> list[Path]:
-        if not self.base.is_dir():
-            return []
-        return sorted(p for p in self.base.iterdir() if p.is_dir() and (p / "images").is_dir())
+        return subfolders(self.base, "images")
 
     def check_layout(self) -> None:
         self.require(self.base)

@@ -24,7 +24,7 @@ import h5py
 import numpy as np
 
 from .base import CorruptFrame, RawFrame, Reader, SequenceRef, safe_name
-from .files import as_bool, disparity_to_z, numbered_files, read_label_png, read_numbers
+from .files import as_bool, disparity_to_z, numbered_files, read_label_png, read_numbers, subfolders
 from .io import read_rgb
 
 _FRAME = r"frame_left_(\d+)\.png"
@@ -48,7 +48,7 @@ class SpringReader(Reader):
         self._intrinsics: dict[str, list[list[float]]] = {}
 
     def _sequence_dirs(self) -> list[Path]:
-        return sorted(p for p in self.base.iterdir() if p.is_dir()) if self.base.is_dir() else []
+        return subfolders(self.base)
 
     def check_layout(self) -> None:
         self.require(self.base)
