@@ -37,9 +37,11 @@ class PoseState:
 
 
 def state_residuals(state: PoseState, pairs: Pairs, K0: torch.Tensor, cfg: PoseConfig, q: torch.Tensor | None = None, scale: float = 1.0):
-    """Residuals ``[P, 3]`` and in-front mask ``[P]`` at ``state``, or at ``state + q`` (local increments).
+    """Residuals ``[P, 3]`` and in-front mask ``[P]`` at ``state``, as functions of local increments ``q``.
 
-    ``q [P, C]`` = (rotation i, translation i, rotation j, translation j[, log s_i, log s_j][, log f]).
+    ``q [P, C]`` = (rotation i, translation i, rotation j, translation j[, log s_i, log s_j][, log f]);
+    rotations enter to first order (see :func:`~gcrafter.poses.residuals.pair_residuals`), so values and
+    Jacobians are exact at ``q = 0``, where the solver takes them.
     """
     fi, fj = pairs.fi, pairs.fj
     sel = torch.index_select

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass, fields
 
-import roma
 import torch
 
 from .observations import Observations
@@ -84,16 +83,18 @@ def pair_residuals(
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Residuals ``[P, 3]`` (``du, dv`` pixels, weighted relative depth) and a ``[P]`` in-front mask.
 
-    ``R_* [P, 3, 3]``, ``t_* [P, 3]``: camera-to-world poses of each pair's two frames, optionally
-    left-multiplied by the axis-angle increments ``w_* [P, 3]`` (world-frame rotations); ``s_* [P]``
-    depth scales; ``K_* [P, 4]`` intrinsics.
+    ``R_* [P, 3, 3]``, ``t_* [P, 3]``: camera-to-world poses of each pair's two frames; ``s_* [P]`` depth
+    scales; ``K_* [P, 4]`` intrinsics. ``w_* [P, 3]``: world-frame rotation-vector increments that
+    left-multiply ``R_*``, taken to first order (``exp([w]x) X ~ X + w x X``): the residuals and their
+    Jacobians are exact at ``w = 0``, where the Levenberg-Marquardt solver evaluates them; steps are then
+    applied with ``roma.rotvec_to_rotmat``.
     """
     Xw = _apply_rot(R_i, lift(pairs.uv_i, pairs.z_i * s_i, K_i))  # [P, 3]
     if w_i is not None:
-        Xw = _apply_rot(roma.rotvec_to_rotmat(w_i), Xw)  # [P, 3]
+        Xw = Xw + torch.cross(w_i, Xw, dim=-1)  # [P, 3]
     d = Xw + t_i - t_j  # [P, 3] world offset from camera j
     if w_j is not None:
-        d = _apply_rot(roma.rotvec_to_rotmat(-w_j), d)
+        d = d - torch.cross(w_j, d, dim=-1)  # rotation by -w_j
     Xj = _apply_rot_t(R_j, d)  # [P, 3] in camera j
     zj = Xj[:, 2]
     front = zj > 1e-9
