@@ -11,7 +11,7 @@ from gcrafter.geometry import depth_to_points
 from gcrafter.poses.intrinsics import estimate_intrinsics
 from gcrafter.poses.metrics import rotation_angle_deg, trajectory_errors
 from gcrafter.poses.observations import sample_depth
-from gcrafter.poses.residuals import robust_loss, robust_weight
+from gcrafter.poses.residuals import Pairs, pair_residuals, robust_loss, robust_weight
 from gcrafter.poses.tracks import make_windows
 from gcrafter.poses.writers import colmap_quaternion
 
@@ -61,6 +61,34 @@ def test_pose_inverse_and_rotation_angle():
                           torch.tensor(np.rad2deg(0.3), dtype=torch.float64))
     half = roma.rotvec_to_rotmat(torch.tensor([0.0, np.pi, 0], dtype=torch.float64))
     assert abs(float(rotation_angle_deg(half)) - 180.0) < 1e-9
+
+
+def test_first_order_rotation_increments_give_the_exact_jacobian():
+    """The LM Jacobians (at zero increments) equal those of rotating exactly with ``roma.rotvec_to_rotmat``."""
+    g = torch.Generator().manual_seed(5)
+    P = 40
+    R_i, R_j = _random_rotations(P, 6), _random_rotations(P, 7)
+    t_i, t_j = (0.3 * torch.randn(P, 3, generator=g, dtype=torch.float64) for _ in range(2))
+    one = torch.ones(P, dtype=torch.float64)
+    K = torch.tensor([50.0, 52.0, 31.5, 23.5], dtype=torch.float64).expand(P, 4)
+    uv = torch.rand(P, 2, generator=g, dtype=torch.float64) * 60
+    z = 2.0 + torch.rand(P, generator=g, dtype=torch.float64)
+    idx = torch.arange(P)
+    pairs = Pairs(idx, idx, idx * 0, idx * 0 + 1, uv, z, uv.flip(0), z.flip(0))
+
+    def jacobians(linear: bool) -> torch.Tensor:
+        w = torch.zeros(P, 6, dtype=torch.float64, requires_grad=True)
+        if linear:
+            r, _ = pair_residuals(R_i, t_i, R_j, t_j, one, one, K, K, pairs, 0.1, w[:, :3], w[:, 3:])
+        else:
+            Ri, Rj = roma.rotvec_to_rotmat(w[:, :3]) @ R_i, roma.rotvec_to_rotmat(w[:, 3:]) @ R_j
+            r, _ = pair_residuals(Ri, t_i, Rj, t_j, one, one, K, K, pairs, 0.1)
+        return torch.stack([torch.autograd.grad(r[:, k].sum(), w, retain_graph=k < 2)[0] for k in range(3)], 1)
+
+    exact, linear = jacobians(False), jacobians(True)  # [P, 3, 6]
+    assert exact.abs().max() > 1.0 and torch.allclose(linear, exact, rtol=1e-10, atol=1e-10)
+    r0, _ = pair_residuals(R_i, t_i, R_j, t_j, one, one, K, K, pairs, 0.1, torch.zeros(P, 3, dtype=torch.float64), torch.zeros(P, 3, dtype=torch.float64))
+    assert torch.equal(r0, pair_residuals(R_i, t_i, R_j, t_j, one, one, K, K, pairs, 0.1)[0])
 
 
 @pytest.mark.parametrize("with_scale", [False, True])
