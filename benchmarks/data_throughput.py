@@ -7,8 +7,8 @@ raw decode bound: decoding the same frames (every frame of the shard set; JPEG +
 bytes already in memory, no pipeline) with the same number of processes. A second table compares CPU time
 in one process (the loader with ``num_workers=0`` vs plain decoding): the per-worker efficiency, robust to a
 shared machine; its ``+zoom`` rows add the paper's random-resize augmentation. The wall-clock rows with
-workers also pay for handing batches to the main process (reused shared-memory slots, which the main
-process copies out; measured on their own in the last line), which the bound does not.
+workers also pay for handing batches to the main process (torch's shared-memory hand-over), which the
+bound does not. The headline ``loader_vs_decode`` is the worst wall-clock row's ratio.
 
 Two shard sets are measured: ``clean``, the procedural synthetic set (smooth images, ~90 KB a frame), and
 ``textured``, the same scenes with sensor-like noise (RGB sigma 4, depth 0.2 %), whose ~320 KB frames are
@@ -36,12 +36,11 @@ from data_prep.readers.base import RawFrame
 from data_prep.synthetic import SyntheticReader
 from gcrafter.data.codec import member
 from gcrafter.data.datamodule import ShardDataModule
-from gcrafter.data.decode import BatchBuffer
 from gcrafter.data.shards import ensure_synthetic_shards, list_shards
-from gcrafter.data.shm_pool import SlotLedger, WorkerSlots, take_out
 from gcrafter.data.tario import iter_tar_members
 
 PAPER_ZOOM = (1.0, 1.5)  # conf/data/mix.yaml random_resize
+MIN_LOADER_VS_DECODE = 0.6  # the headline: the worst wall-clock row's loader / decode ratio
 
 
 class TexturedReader(SyntheticReader):
@@ -136,33 +135,6 @@ def loader_fps(root: str, mode: str, workers: int, batches: int, batch_size: int
     return n / (time.perf_counter() - t), n / (time.process_time() - c)
 
 
-def handoff_ms_per_frame(batch_size: int, h: int = 320, w: int = 640, repeats: int = 10) -> dict[str, float]:
-    """CPU ms per frame of allocating and writing one batch buffer: a fresh shared-memory segment (what a
-    worker hands over without slot reuse), a reused slot (``reuse_shared_memory``, the default), and
-    private memory (no workers). The main process's copy out of a slot is measured as ``take_out``."""
-    out = {}
-    ledger = SlotLedger(workers=1, slots=1)
-    slots = WorkerSlots(ledger, 0)
-    for kind in ("fresh_shared", "reused_slot", "private", "take_out"):
-        best = float("inf")
-        for _ in range(repeats):
-            c = time.process_time()
-            if kind == "take_out":
-                buf = BatchBuffer(batch_size, 1, h, w, slots=slots)
-                c = time.process_time()
-                take_out(buf.batch(), ledger)
-            else:
-                buf = BatchBuffer(batch_size, 1, h, w, shared=kind == "fresh_shared",
-                                  slots=slots if kind == "reused_slot" else None)
-                for t in buf.t.values():
-                    t.view(-1).view(torch.uint8).fill_(1) if t.dtype != torch.bool else t.fill_(True)
-                if buf.lease is not None:
-                    ledger.free(*buf.lease)
-            best = min(best, time.process_time() - c)
-        out[kind] = 1e3 * best / batch_size
-    return out
-
-
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--shards", type=Path, default=None,
@@ -214,13 +186,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{name:<9} {kb:>8.0f} {mode:<10} {cpu:>16.1f} {ref:>16.1f} {cpu / ref:>6.2f}")
     print(f"(+zoom: with the paper's random-resize augmentation, random_resize={list(PAPER_ZOOM)} as in "
           "conf/data/mix.yaml: a bilinear resample of every RGB frame that the decode bound does not do)")
-    handoff = handoff_ms_per_frame(args.batch_size)
-    print(f"batch buffer, ms/frame of CPU: fresh shared segment {handoff['fresh_shared']:.2f}, reused slot "
-          f"{handoff['reused_slot']:.2f}, private {handoff['private']:.2f}; the main process's copy out of a "
-          f"slot {handoff['take_out']:.2f}")
-    for kind, value in handoff.items():
-        figures[f"handoff_{kind}_ms_per_frame"] = round(value, 3)
-    print(json.dumps(figures))
+    worst = min(rows, key=lambda r: r[3] / r[4])
+    print(f"worst wall-clock row: {worst[0]} {worst[1]} {worst[2]} workers, loader / decode = "
+          f"{worst[3] / worst[4]:.2f} (must stay >= {MIN_LOADER_VS_DECODE})")
+    print(json.dumps({"loader_vs_decode": round(worst[3] / worst[4], 3), **figures}))
     return 0
 
 

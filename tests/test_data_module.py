@@ -14,8 +14,9 @@ from data_prep.build import BuildOptions
 from data_prep.shards.codec import decode_depth, decode_depth_png, encode_depth, encode_depth_png
 from data_prep.shards.writer import AtomicShardWriter
 from gcrafter.data.datamodule import ShardDataModule
-from gcrafter.data.pipeline import SKIPPED, split_urls
 from gcrafter.data.shards import ShardsNotFound, ensure_synthetic_shards
+from gcrafter.data.stream import SKIPPED, _Filler, _Job, split_urls
+from gcrafter.data.tario import tar_samples
 from gcrafter.geometry import clip_scale, depth_to_points
 from tests.data_fixtures import build_fake
 
@@ -183,7 +184,7 @@ def test_corrupt_members_are_skipped_counted_and_logged(tmp_path, caplog):
     truncated = tmp_path / "s" / "fake" / "train-000002.tar"
     truncated.write_bytes(truncated.read_bytes()[:2000])
     SKIPPED.reset()
-    with caplog.at_level(logging.WARNING, logger="gcrafter.data.pipeline"):
+    with caplog.at_level(logging.WARNING, logger="gcrafter.data.stream"):
         batches = list(_dm(tmp_path / "s", num_frames=(CLIP, CLIP), epoch_batches=12).train_dataloader())
     assert len(batches) == 12
     for b in batches:
@@ -280,21 +281,39 @@ def test_bad_arguments_name_the_key(shards):
         _dm(shards, random_resize=(0.5, 1.0)).train_dataloader()
 
 
-def test_retain_freed_memory_is_applied_once_where_glibc_allows():
-    import ctypes.util
-    import platform
-
-    from gcrafter.data.malloc_tuning import retain_freed_memory
-
-    applied = retain_freed_memory()
-    if platform.system() == "Linux" and ctypes.util.find_library("c") and platform.libc_ver()[0] == "glibc":
-        assert applied is True
-    assert retain_freed_memory() is applied  # idempotent
+KEYS = ("rgb", "depth", "mask", "K")
 
 
-def test_retain_memory_switch_reaches_the_stream(tmp_path):
-    opts = BuildOptions(clip_len=CLIP, height=16, width=32, shard_frames=8, progress=False)
-    build_fake(tmp_path, out=tmp_path / "s", opts=opts, n_seq=2, n_frames=8)
-    dm = _dm(tmp_path / "s", retain_memory=False)
-    assert dm.train_stream().retain_memory is False
-    assert _dm(tmp_path / "s").train_stream().retain_memory is True
+def _same(a, b):
+    return a["key"] == b["key"] and all(torch.equal(a[k], b[k]) for k in KEYS)
+
+
+@pytest.mark.parametrize("mode", ["image", "clip"])
+def test_worker_batches_do_not_depend_on_loader_settings_and_stay_intact_when_kept(shards, mode):
+    nf = (1, 1) if mode == "image" else (2, 4)
+    kw = dict(num_frames=nf, num_workers=2, epoch_batches=10, pin_memory=False)
+    kept = list(_dm(shards, persistent_workers=False, prefetch_factor=2, **kw).train_dataloader())
+    other = list(_dm(shards, persistent_workers=True, prefetch_factor=4, **kw).train_dataloader())
+    assert len(kept) == len(other) == 10
+    assert all(_same(a, b) for a, b in zip(kept, other))  # the consumer kept every batch while workers went on
+    for b in kept:
+        assert b["rgb"].shape[2] == 3 and b["rgb"].stride()[-1] != 1  # the channels-last view
+
+
+def test_persistent_workers_give_the_same_batches_every_run_and_new_ones_every_epoch(shards):
+    loaders = [_dm(shards, num_frames=(2, 4), num_workers=2, epoch_batches=6, persistent_workers=True,
+                   pin_memory=False).train_dataloader() for _ in range(2)]
+    epochs = []
+    for _ in range(3):
+        got, want = list(loaders[0]), list(loaders[1])
+        assert len(got) == 6 and all(_same(a, b) for a, b in zip(got, want))
+        epochs.append([b["key"] for b in got])
+    assert epochs[0] != epochs[1] != epochs[2]
+
+
+def test_a_broken_clip_without_replacement_shrinks_the_batch(shards):
+    url = sorted(str(p) for p in (shards / "fake").glob("train-*.tar"))[0]
+    good = next(iter(tar_samples([{"url": url}], lambda e: True)))
+    broken = {k: v for k, v in good.items() if not k.endswith("depth.png")}  # no depth members
+    batch = _Filler(None, "ignore").fill([_Job(good, [0, 1], 1.0), _Job(broken, [0, 1], 1.0)], None, 2)
+    assert batch["depth"].shape[:2] == (1, 2) and batch["rgb"].shape[:2] == (1, 2) and len(batch["key"]) == 1

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from gcrafter.data import decode
-from gcrafter.data.codec import CorruptMember, depth_lut, encode_meta
+from gcrafter.data.codec import CorruptMember, encode_meta
 from gcrafter.data.resample import (
     crop_intrinsics_np,
     crop_intrinsics_one,
@@ -69,22 +69,6 @@ def test_scalar_intrinsics_equal_the_array_formula(case):
     crop = zoom_crop(*case)
     K = np.array([512.3, 498.7, 20.1, 11.9])
     assert crop_intrinsics_one(K, crop) == tuple(crop_intrinsics_np(K[None], crop)[0])
-
-
-def test_depth_lut_fills_a_given_buffer_and_checks_it():
-    buf = np.full(65536, np.nan, np.float32)
-    out = depth_lut(0.3, 80.0, out=buf)
-    assert out is buf
-    np.testing.assert_array_equal(buf, depth_lut(0.3, 80.0))
-    with pytest.raises(ValueError, match="out must be contiguous float32"):
-        depth_lut(0.3, 80.0, out=np.empty(65536, np.float64))
-
-
-def test_recycled_depth_tables_stay_correct():
-    ranges = [(0.1 * (i + 1), 10.0 + i) for i in range(3 * decode.LUT_SLOTS)]
-    for dr in ranges + ranges[::-1]:
-        np.testing.assert_array_equal(decode._lut(list(dr)), depth_lut(*dr))
-    assert len(decode._LUTS) == decode.LUT_SLOTS
 
 
 def _meta(n=2):

@@ -31,7 +31,6 @@ representation: decoupled
 robust_disparity: false
 epoch_batches: 1000
 shuffle_buffer: 16
-index_cache_members: 200000      # shard layouts kept per worker between visits (0 = off)
 seed: ${seed}
 split: train
 val_split: val

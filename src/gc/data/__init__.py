@@ -1,6 +1,6 @@
-"""Training data: shard schema v1 codec, WebDataset pipelines, augmentation, the LightningDataModule.
+"""Training data: shard schema v1 codec, WebDataset streams, augmentation, the LightningDataModule.
 
-``ShardDataModule`` and the pipeline classes are imported lazily (they pull in Lightning/webdataset), so
+``ShardDataModule`` and the stream classes are imported lazily (they pull in Lightning/webdataset), so
 ``import gcrafter.data.targets`` stays light.
 """
 
@@ -10,10 +10,10 @@ import importlib
 
 _LAZY = {
     "ShardDataModule": "datamodule",
-    "TrainStream": "pipeline",
-    "ValStream": "pipeline",
-    "Source": "pipeline",
-    "SKIPPED": "pipeline",
+    "TrainStream": "stream",
+    "ValStream": "stream",
+    "Source": "stream",
+    "SKIPPED": "stream",
     "decode_window": "decode",
     "ensure_synthetic_shards": "shards",
     "list_shards": "shards",

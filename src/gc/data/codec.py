@@ -102,20 +102,16 @@ def encode_depth(depth: np.ndarray, mask: np.ndarray, dmin: float, dmax: float) 
     return codes
 
 
-def depth_lut(dmin: float, dmax: float, out: np.ndarray | None = None) -> np.ndarray:
+def depth_lut(dmin: float, dmax: float) -> np.ndarray:
     """Code -> depth table ``[65536]`` float32 (``lut[0] = 0``): decoding is ``lut[codes]``.
 
     Built as an outer product ``dmin * exp(r * (q - 1)) = hi[q // 256] * lo[q % 256]`` of two 256-entry
     float64 exponentials (``r`` the code step): 512 ``exp`` instead of 65536, relative error below 2e-7.
-    ``out``: a float32 ``[65536]`` array to fill instead of a new one.
     """
     step = _log_ratio(dmin, dmax) / (MAX_CODE - 1)
     hi = np.exp(step * (256.0 * _BYTE_STEPS - 1.0)) * dmin  # [256] float64: q // 256, with the "- 1" of q - 1
     lo = np.exp(step * _BYTE_STEPS)  # [256] float64: q % 256
-    if out is None:
-        out = np.empty(MAX_CODE + 1, np.float32)
-    elif out.shape != (MAX_CODE + 1,) or out.dtype != np.float32 or not out.flags.c_contiguous:
-        raise ValueError(f"depth_lut: out must be contiguous float32 [{MAX_CODE + 1}], got {out.dtype} {out.shape}")
+    out = np.empty(MAX_CODE + 1, np.float32)  # [65536]
     np.multiply.outer(hi.astype(np.float32), lo.astype(np.float32), out=out.reshape(256, 256))  # [256, 256]
     out[0] = 0.0
     return out

@@ -1,8 +1,8 @@
 """``ShardDataModule``: the LightningDataModule of every training stage (plain-value arguments, Hydra-ready).
 
-Training batches come from :class:`~gcrafter.data.pipeline.TrainStream` (resampled, mixed, batched inside
+Training batches come from :class:`~gcrafter.data.stream.TrainStream` (resampled, mixed, batched inside
 the workers), with exactly ``epoch_batches`` batches per epoch on every rank; validation batches from a
-fixed :class:`~gcrafter.data.pipeline.ValStream`. After the batch reaches the device,
+fixed :class:`~gcrafter.data.stream.ValStream`. After the batch reaches the device,
 ``on_after_batch_transfer`` makes ``rgb`` contiguous and adds ``batch["targets"] = make_targets(batch,
 representation)`` (see :mod:`gcrafter.data.targets`); the compact keys of the batch contract stay as they are.
 """
@@ -19,11 +19,8 @@ import torch.distributed as dist
 import webdataset as wds
 from torch.utils.data import DataLoader
 
-from .malloc_tuning import retain_freed_memory
-from .pipeline import Source, TrainStream, ValStream
-from .shard_index import DEFAULT_MAX_MEMBERS
 from .shards import ShardsNotFound, dataset_manifest, ensure_synthetic_shards, list_shards
-from .shm_pool import SlotLedger, take_out
+from .stream import Source, TrainStream, ValStream
 from .targets import REPRESENTATIONS, make_targets
 
 __all__ = ["ShardDataModule"]
@@ -32,28 +29,15 @@ log = logging.getLogger(__name__)
 
 
 class _EpochLoader(wds.WebLoader):
-    """``wds.WebLoader`` that advances the stream's epoch (its seeds) each time an epoch starts and, with
-    workers and ``reuse_shared_memory``, takes each batch out of its worker's reused shared-memory slot
-    (:mod:`gcrafter.data.shm_pool`; the slot ledger is made here, before the workers start)."""
+    """``wds.WebLoader`` that advances the stream's epoch (its seeds) each time an epoch starts."""
 
-    def __init__(self, dataset: TrainStream, reuse_shared_memory: bool = True, **kw) -> None:
+    def __init__(self, dataset: TrainStream, **kw) -> None:
         super().__init__(dataset, **kw)
         self.stream = dataset
-        self.workers = int(kw.get("num_workers", 0))
-        self.persistent = bool(kw.get("persistent_workers", False))
-        self.pinned = bool(kw.get("pin_memory", False))
-        # a worker has at most prefetch_factor requests outstanding, plus the batch being taken out
-        self.slots = int(kw.get("prefetch_factor") or 2) + 1 if reuse_shared_memory and self.workers else 0
 
     def __iter__(self):
         self.stream.epoch += 1
-        if self.slots and (self.stream.ledger is None or not self.persistent):  # new workers: a new ledger
-            self.stream.ledger = SlotLedger(self.workers, self.slots)
-            if self.stream.retain_memory and not self.pinned:
-                retain_freed_memory()  # this process now copies every batch: reuse the freed ones' memory
-        batches = super().__iter__()
-        ledger = self.stream.ledger if self.slots else None
-        return batches if ledger is None else (take_out(b, ledger) for b in batches)
+        return super().__iter__()
 
 
 def _as_is(batch):
@@ -115,14 +99,6 @@ class ShardDataModule(L.LightningDataModule):
         priors: ``auto`` | ``require`` | ``ignore`` (prior members ``NNN.prior.png``).
         build_synthetic: build ``<root>/synthetic`` on first use (quickstart); synthetic: its size
             (``sequences``, ``frames``, ``val_sequences``, ``seed``, ``height``, ``width``).
-        retain_memory: glibc malloc tuning in the processes that assemble training batches (large batch
-            buffers reuse freed memory instead of fresh pages; :mod:`gcrafter.data.malloc_tuning`).
-        index_cache_members: members of shard layouts each training process keeps between visits of a
-            shard (no tar header walk on a revisit; :mod:`gcrafter.data.shard_index`); 0 = off.
-        reuse_shared_memory: workers fill ``prefetch_factor + 1`` reused shared-memory storages each, which
-            the main process frees as soon as it has the batch (pinned or copied), instead of a fresh
-            segment per batch (:mod:`gcrafter.data.shm_pool`). Without ``pin_memory`` the main process
-            copies each batch, and ``retain_memory`` then applies to it too.
     """
 
     def __init__(
@@ -152,9 +128,6 @@ class ShardDataModule(L.LightningDataModule):
         persistent_workers: bool = True,
         prefetch_factor: int = 2,
         pin_memory: bool | None = None,
-        retain_memory: bool = True,
-        index_cache_members: int = DEFAULT_MAX_MEMBERS,
-        reuse_shared_memory: bool = True,
     ) -> None:
         super().__init__()
         self.root = str(root)
@@ -184,9 +157,6 @@ class ShardDataModule(L.LightningDataModule):
         self.build_synthetic, self.synthetic = bool(build_synthetic), dict(synthetic or {})
         self.persistent_workers, self.prefetch_factor = bool(persistent_workers), int(prefetch_factor)
         self.pin_memory = torch.cuda.is_available() if pin_memory is None else bool(pin_memory)
-        self.retain_memory = bool(retain_memory)
-        self.index_cache_members = int(index_cache_members)
-        self.reuse_shared_memory = bool(reuse_shared_memory)
         self.train_sources: list[Source] | None = None
         self.val_sources: list[Source] | None = None
 
@@ -242,14 +212,13 @@ class ShardDataModule(L.LightningDataModule):
             self.train_sources, mode=self.mode, num_frames=self.num_frames, batch_size=self.batch_size,
             frames_per_clip=self.frames_per_clip, out_size=self.resolution, zoom_range=self.random_resize,
             shuffle_buffer=self.shuffle_buffer, seed=self.seed, rank=rank, world_size=world, priors=self.priors,
-            retain_memory=self.retain_memory, index_cache_members=self.index_cache_members,
         )
 
     def train_dataloader(self):
         workers = self.num_workers
         extra = {"persistent_workers": self.persistent_workers, "prefetch_factor": self.prefetch_factor} if workers else {}
-        loader = _EpochLoader(self.train_stream(), reuse_shared_memory=self.reuse_shared_memory, batch_size=None,
-                              num_workers=workers, pin_memory=self.pin_memory, collate_fn=_as_is, **extra)
+        loader = _EpochLoader(self.train_stream(), batch_size=None, num_workers=workers, pin_memory=self.pin_memory,
+                              collate_fn=_as_is, **extra)
         return loader.with_epoch(self.epoch_batches).with_length(self.epoch_batches, silent=True)
 
     def val_stream(self) -> ValStream:

@@ -6,15 +6,12 @@ blending valid with invalid) and turned into depth through a per-clip lookup tab
 by its shared scale, the mean valid z over its frames (the rule of :func:`gcrafter.geometry.clip_scale`).
 Priors, when present, are decoded the same way and divided by the same factor.
 
-Batch tensors are allocated once per batch (in shared memory inside a DataLoader worker, so handing the
-batch to the main process copies nothing) and filled clip by clip: no per-clip stacking copies.
+Batch tensors are allocated once per batch and filled clip by clip: no per-clip stacking copies.
 """
 
 from __future__ import annotations
 
 import functools
-import math
-from collections import OrderedDict
 
 import numpy as np
 import torch
@@ -41,8 +38,7 @@ MIN_SCALE = 1e-3  # clip_scale's lower clamp
 
 @functools.lru_cache(maxsize=1024)
 def _shared_meta(data: bytes) -> dict:
-    """``meta.json`` bytes -> parsed, validated meta, memoised: a resampled shard's clips are seen many times
-    (the bytes object itself comes back from the shard index, so its hash is computed once)."""
+    """``meta.json`` bytes -> parsed, validated meta, memoised: a resampled shard's clips are seen many times."""
     return decode_meta(data)
 
 
@@ -77,24 +73,6 @@ def has_priors(sample: dict, positions: list[int]) -> bool:
     return "prior" in sample_meta(sample) and all(member(p, "prior.png") in sample for p in positions)
 
 
-LUT_SLOTS = 4  # code -> depth tables kept per process (256 KB each)
-_LUTS: OrderedDict[tuple[float, float], np.ndarray] = OrderedDict()
-
-
-def _lut(depth_range) -> np.ndarray:
-    """The code -> depth table of ``depth_range`` from a small per-process LRU: image mode's frames of one clip
-    share it, and an evicted table's buffer is refilled (no fresh 256 KB per clip, nothing held by samples
-    waiting in the shuffle buffers). Valid until ``LUT_SLOTS`` other ranges have been asked for."""
-    key = (float(depth_range[0]), float(depth_range[1]))
-    lut = _LUTS.get(key)
-    if lut is None:
-        recycled = _LUTS.popitem(last=False)[1] if len(_LUTS) >= LUT_SLOTS else None
-        lut = _LUTS[key] = depth_lut(*key, out=recycled)
-    else:
-        _LUTS.move_to_end(key)
-    return lut
-
-
 def _member(sample: dict, name: str) -> bytes:
     try:
         return member_bytes(sample[name])
@@ -116,53 +94,21 @@ def _zoom_nf(nf: np.ndarray, crop: CoverCrop) -> np.ndarray:
     return nf * np.array([sx, sy])
 
 
-_ALIGN = 64  # byte alignment of each tensor inside a batch's single storage
-
-
-def _carve(specs: dict[str, tuple[tuple, torch.dtype]], shared: bool, slots=None
-           ) -> tuple[dict[str, torch.Tensor], tuple[int, int] | None]:
-    """Tensors ``{name: empty(shape, dtype)}`` as views of ONE storage (shared memory when ``shared``):
-    one shared-memory segment per batch instead of one per tensor (each costs a segment, a copy and,
-    when sent to the main process, a file descriptor). ``slots`` (a
-    :class:`gcrafter.data.shm_pool.WorkerSlots`) supplies a reused shared storage; the lease it returns
-    (``(worker, slot)`` or None) comes back with the tensors."""
-    offsets, total = {}, 0
-    for name, (shape, dtype) in specs.items():
-        offsets[name] = total
-        nbytes = math.prod(shape) * torch.empty((), dtype=dtype).element_size()
-        total += nbytes + (-nbytes) % _ALIGN
-    lease = None
-    if slots is not None:
-        storage, lease = slots.acquire(total)
-    elif shared:
-        storage = torch.UntypedStorage._new_shared(max(total, 1))
-    else:
-        storage = torch.UntypedStorage(max(total, 1))
-    flat = torch.empty(0, dtype=torch.uint8).set_(storage)  # [>= total] bytes
-    out = {}
-    for name, (shape, dtype) in specs.items():
-        nbytes = math.prod(shape) * torch.empty((), dtype=dtype).element_size()
-        out[name] = flat[offsets[name] : offsets[name] + nbytes].view(dtype).view(shape)
-    return out, lease
-
-
 class BatchBuffer:
     """Preallocated tensors of one batch: ``B`` clips of ``T`` frames at ``h x w``.
 
     ``rgb`` is stored channels-last ``[B, T, h, w, 3]`` (what OpenCV decodes) and exposed by :meth:`batch`
-    as a ``[B, T, 3, h, w]`` view. ``shared=True`` allocates in shared memory (inside DataLoader workers);
-    ``slots`` takes a reused shared storage from a worker's pool instead (:mod:`gcrafter.data.shm_pool`).
+    as a ``[B, T, 3, h, w]`` view.
     """
 
-    def __init__(self, B: int, T: int, h: int, w: int, priors: bool = False, shared: bool = False,
-                 slots=None) -> None:
+    def __init__(self, B: int, T: int, h: int, w: int, priors: bool = False) -> None:
         specs = {"rgb": ((B, T, h, w, 3), torch.uint8), "depth": ((B, T, h, w), torch.float16),
                  "mask": ((B, T, h, w), torch.bool), "K": ((B, T, 4), torch.float32)}
         if priors:
             specs.update(prior_depth=((B, T, h, w), torch.float16), prior_mask=((B, T, h, w), torch.bool),
                          prior_nf=((B, T, 2), torch.float32))
         self.B, self.T = B, T
-        self.t, self.lease = _carve(specs, shared, slots)
+        self.t = {k: torch.empty(shape, dtype=dtype) for k, (shape, dtype) in specs.items()}
         self.np = {k: v.numpy() for k, v in self.t.items()}
         self.keys: list[str] = [""] * B
         self.size = (h, w)
@@ -173,28 +119,14 @@ class BatchBuffer:
         out = {k: v for k, v in self.t.items() if k != "rgb"}
         out["rgb"] = self.t["rgb"].permute(0, 1, 4, 2, 3)  # [B, T, 3, h, w]
         out["key"] = list(self.keys)
-        if self.lease is not None:
-            out["lease"] = self.lease  # the main process frees the slot (gcrafter.data.shm_pool.take_out)
         return out
-
-
-_SCRATCH: dict[str, np.ndarray] = {}  # per-process reusable flat work arrays (no page faults per clip)
-
-
-def _scratch(name: str, shape: tuple, dtype) -> np.ndarray:
-    """A reusable ``shape`` view of one growing flat buffer per ``name`` (one buffer, whatever T is)."""
-    size = math.prod(shape)
-    flat = _SCRATCH.get(name)
-    if flat is None or flat.dtype != np.dtype(dtype) or flat.size < size:
-        flat = _SCRATCH[name] = np.empty(size, dtype)
-    return flat[:size].reshape(shape)
 
 
 def _depth_frames(sample: dict, kind: str, positions: list[int], lut: np.ndarray, H: int, W: int, idx,
                   mask: np.ndarray) -> np.ndarray:
-    """Decode ``NNN.<kind>`` of ``positions`` frame by frame: float32 depth ``[T, h, w]`` (scratch, 0 = invalid)
+    """Decode ``NNN.<kind>`` of ``positions`` frame by frame: float32 depth ``[T, h, w]`` (0 = invalid)
     through ``lut``, and ``mask [T, h, w]`` (code > 0) written in place."""
-    depth = _scratch(kind, mask.shape, np.float32)
+    depth = np.empty(mask.shape, np.float32)  # [T, h, w]
     for t, p in enumerate(positions):
         codes = _codes(sample, member(p, kind), H, W, idx)  # [h, w] uint16
         np.take(lut, codes, out=depth[t], mode="wrap")  # the table covers every uint16: "wrap" never wraps (fast)
@@ -238,7 +170,7 @@ def decode_into(sample: dict, positions: list[int], buf: BatchBuffer, b: int, zo
             raise CorruptMember(f"{sample.get('__key__')}: frame {p} RGB is {img.shape[:2]}, meta says {(H, W)}")
         rgb[t] = resample_rgb(img, crop)
     dr = meta["depth_range"]
-    depth = _depth_frames(sample, "depth.png", positions, _lut(dr), H, W, idx, buf.np["mask"][b])
+    depth = _depth_frames(sample, "depth.png", positions, depth_lut(*dr), H, W, idx, buf.np["mask"][b])
     scale = _normalise_into(depth, buf.np["mask"][b], float(dr[1]), buf.t["depth"][b], None)
     if len(positions) == 1:  # image mode: 4 numbers, cheaper as floats than through numpy
         buf.np["K"][b, 0] = crop_intrinsics_one(meta["K"][positions[0]], crop)
@@ -247,7 +179,7 @@ def decode_into(sample: dict, positions: list[int], buf: BatchBuffer, b: int, zo
     if buf.priors:
         prior = meta["prior"]
         pr = prior["depth_range"]
-        pdepth = _depth_frames(sample, "prior.png", positions, _lut(pr), H, W, idx,
+        pdepth = _depth_frames(sample, "prior.png", positions, depth_lut(*pr), H, W, idx,
                                buf.np["prior_mask"][b])
         _normalise_into(pdepth, buf.np["prior_mask"][b], float(pr[1]), buf.t["prior_depth"][b], scale)
         buf.np["prior_nf"][b] = _zoom_nf(np.asarray([prior["nf"][p] for p in positions], np.float64), crop)

@@ -201,26 +201,18 @@ def _samples_of(members: Iterator[tuple[str, bytes]], url: str) -> Iterator[dict
         yield current
 
 
-def tar_samples(src: Iterable[dict], handler: Callable[[Exception], bool], lazy: bool = True,
-                index_cache=None) -> Iterator[dict]:
+def tar_samples(src: Iterable[dict], handler: Callable[[Exception], bool], lazy: bool = True) -> Iterator[dict]:
     """``{"url"}`` records -> samples ``{"__key__", "__url__", "<suffix>": bytes | LazyMember, ...}``.
 
     Samples never span shards. Opening is webdataset's ``url_opener``; errors go to ``handler`` (True = go on
     with the next shard, after the complete samples read so far). A lazily read shard's file is closed when
-    its last sample is dropped. ``index_cache`` (a :class:`gcrafter.data.shard_index.ShardIndexCache`)
-    rebuilds the samples of a local shard walked before without reading its headers again.
+    its last sample is dropped.
     """
     for source in url_opener(src, handler=handler):
         url, stream = source["url"], source["stream"]
         keep_open = lazy and _file_size(stream) is not None
         try:
-            cached = index_cache is not None and index_cache.enabled and keep_open
-            samples = index_cache.samples(url, stream) if cached else None
-            if samples is None:
-                samples = _samples_of(iter_tar_members(stream, lazy=keep_open), url)
-                if cached:
-                    samples = index_cache.recording(url, stream, samples)
-            yield from samples
+            yield from _samples_of(iter_tar_members(stream, lazy=keep_open), url)
         except Exception as exn:
             exn.args = exn.args + (url,)
             if not handler(exn):

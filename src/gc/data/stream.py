@@ -20,7 +20,6 @@ task can log the sum over workers (``train/data_skipped``).
 
 from __future__ import annotations
 
-import functools
 import logging
 import random
 from collections import Counter
@@ -30,9 +29,6 @@ import webdataset as wds
 from torch.utils.data import IterableDataset, get_worker_info
 
 from .decode import BatchBuffer, decode_into, has_priors, sample_meta
-from .malloc_tuning import retain_freed_memory
-from .shard_index import DEFAULT_MAX_MEMBERS, ShardIndexCache
-from .shm_pool import SlotLedger, WorkerSlots
 from .tario import tar_samples
 
 __all__ = ["SKIPPED", "SkipCounter", "Source", "TrainStream", "ValStream", "split_urls"]
@@ -157,10 +153,9 @@ class _Job:
 class _Filler:
     """Decodes jobs into a :class:`BatchBuffer`, replacing broken ones; counts and logs every failure."""
 
-    def __init__(self, out_size, priors: str, slots: WorkerSlots | None = None) -> None:
+    def __init__(self, out_size, priors: str) -> None:
         self.out_size = tuple(out_size) if out_size is not None else None
         self.priors = priors
-        self.slots = slots  # a worker's reused shared storages (None, and always in the main process: fresh)
         self.failures = 0
 
     def size(self, job: _Job) -> tuple[int, int]:
@@ -179,8 +174,7 @@ class _Filler:
         ones (``None``: the batch shrinks instead; ``None`` is returned if nothing decodes)."""
         B = len(jobs)
         priors = self.wants_priors(jobs)
-        worker = get_worker_info()
-        buf = BatchBuffer(B, T, *self.size(jobs[0]), priors=priors, shared=worker is not None, slots=self.slots)
+        buf = BatchBuffer(B, T, *self.size(jobs[0]), priors=priors)
         b, queue = 0, list(reversed(jobs))
         while b < B:
             if not queue and next_job is None:
@@ -198,12 +192,11 @@ class _Filler:
             self.failures = 0
             b += 1
         if b == 0:
-            if buf.lease is not None:
-                self.slots.ledger.free(*buf.lease)
             return None
         batch = buf.batch()
         if b < B:
-            batch = {k: v if k == "lease" else v[:b] for k, v in batch.items()}  # the rows decoded
+            batch = {k: v[:b] for k, v in batch.items()}  # the rows decoded
+        worker = get_worker_info()
         # plain ints (no device copy): this worker's id and its running count of skipped samples
         batch["data_skipped"] = (worker.id if worker is not None else -1, SKIPPED.total())
         return batch
@@ -215,9 +208,7 @@ class TrainStream(IterableDataset):
     ``mode``: ``"image"`` (batches ``[B, 1, ...]``) or ``"clip"`` (``[B, T, ...]``, ``T`` uniform in
     ``num_frames`` per batch). ``zoom_range``: random-resize factors (``(1, 1)`` = off). ``priors``:
     ``"auto"`` (decode when every clip of a batch has them), ``"require"`` (skip clips without) or
-    ``"ignore"``. ``retain_memory``: :func:`gcrafter.data.malloc_tuning.retain_freed_memory` in the process
-    that iterates the stream. ``index_cache_members``: bound of each process's
-    :class:`~gcrafter.data.shard_index.ShardIndexCache` (shard layouts kept between visits; 0 = off).
+    ``"ignore"``.
     """
 
     def __init__(
@@ -234,8 +225,6 @@ class TrainStream(IterableDataset):
         rank: int = 0,
         world_size: int = 1,
         priors: str = "auto",
-        retain_memory: bool = True,
-        index_cache_members: int = DEFAULT_MAX_MEMBERS,
     ) -> None:
         super().__init__()
         if mode not in ("image", "clip"):
@@ -254,12 +243,6 @@ class TrainStream(IterableDataset):
         self.batch_size, self.frames_per_clip = int(batch_size), max(1, int(frames_per_clip))
         self.out_size, self.zoom_range, self.shuffle_buffer = out_size, (z0, z1), max(1, int(shuffle_buffer))
         self.seed, self.rank, self.world_size, self.priors = int(seed), int(rank), int(world_size), priors
-        self.retain_memory = bool(retain_memory)
-        if int(index_cache_members) < 0:
-            raise ValueError(f"index_cache_members must be >= 0 (0 = off), got {index_cache_members}")
-        self.index_cache = ShardIndexCache(int(index_cache_members))  # each worker fills its own copy
-        self.ledger: SlotLedger | None = None  # set in the main process by the loader (reused shared memory)
-        self._slots: WorkerSlots | None = None  # this worker's storages (created in the worker)
         self.epoch = 0  # advanced by the loader in the main process (non-persistent workers)
         self._iters = 0  # advanced in the worker's copy (persistent workers)
 
@@ -272,14 +255,11 @@ class TrainStream(IterableDataset):
         guard = _Guard(src.name)
         shards = wds.ResampledShards(list(urls), seed=seed, deterministic=True, worker_seed=lambda: 0,
                                      empty_check=True)
-        read = functools.partial(tar_samples, handler=_tar_handler, index_cache=self.index_cache)
-        pipe = wds.DataPipeline(shards, guard.urls, read, guard.samples)
+        pipe = wds.DataPipeline(shards, guard.urls, _read_tars, guard.samples)
         return iter(pipe)
 
     def __iter__(self):
         worker, num_workers = self._worker()
-        if self.retain_memory:
-            retain_freed_memory()  # this process assembles batches (a worker, or the main one with no workers)
         self._iters += 1
         base = [self.seed, self.rank, worker, self.epoch, self._iters]
         rng = random.Random(wds.utils.make_seed(*base))
@@ -291,20 +271,10 @@ class TrainStream(IterableDataset):
         )
         if self.priors == "require":
             samples = self._with_priors(samples)
-        filler = _Filler(self.out_size, self.priors, self._worker_slots(worker))
+        filler = _Filler(self.out_size, self.priors)
         if self.mode == "clip":
             return self._clip_batches(samples, filler, rng)
         return self._image_batches(samples, filler, rng)
-
-    def _worker_slots(self, worker: int) -> WorkerSlots | None:
-        """This worker's reused shared storages (None in the main process or without a ledger); each pass
-        over the stream starts with all of them free (see :mod:`gcrafter.data.shm_pool`)."""
-        if self.ledger is None or get_worker_info() is None or worker >= self.ledger.flags.shape[0]:
-            return None
-        if self._slots is None or self._slots.ledger is not self.ledger:
-            self._slots = WorkerSlots(self.ledger, worker)
-        self._slots.reset()
-        return self._slots
 
     @staticmethod
     def _with_priors(samples):
