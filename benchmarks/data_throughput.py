@@ -33,10 +33,10 @@ import torch
 
 from data_prep.build import BuildOptions, build
 from data_prep.readers.base import RawFrame
-from data_prep.synthetic import SyntheticReader
+from data_prep.synthetic import SyntheticReader, ensure_synthetic_shards
 from gcrafter.data.codec import member
 from gcrafter.data.datamodule import ShardDataModule
-from gcrafter.data.shards import ensure_synthetic_shards, list_shards
+from gcrafter.data.shards import list_shards
 from gcrafter.data.tario import iter_tar_members
 
 PAPER_ZOOM = (1.0, 1.5)  # conf/data/mix.yaml random_resize

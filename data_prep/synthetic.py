@@ -12,6 +12,7 @@ camera-to-world ``4x4`` (``X_world = R X_cam + o``).
 
 from __future__ import annotations
 
+import logging
 import math
 import zlib
 from dataclasses import dataclass
@@ -19,11 +20,14 @@ from pathlib import Path
 
 import numpy as np
 
+from data_prep.build import BuildOptions, build
 from data_prep.readers.base import RawFrame, Reader, SequenceRef
 
-__all__ = ["FPS", "IDS", "Scene", "SyntheticReader", "camera_at", "make_scene", "render_frame", "render_sequence"]
+__all__ = ["FPS", "IDS", "Scene", "SyntheticReader", "camera_at", "ensure_synthetic_shards", "make_scene", "render_frame",
+           "render_sequence"]
 
 FPS = 10.0  # frames per second of the camera path
+log = logging.getLogger(__name__)
 IDS = {"sky": 0, "ground": 1, "wall": 2, "box": 3, "sphere": 4}
 _EPS = 1e-6
 
@@ -330,3 +334,26 @@ class SyntheticReader(Reader):
         """``{"poses": [c2w 4x4 per frame]}`` (OpenCV camera to world, metres)."""
         scene = self._scene(seq.extra["index"])
         return {"poses": [camera_at(scene, int(f), self.height, self.width)[0].tolist() for f in frame_ids]}
+
+
+def ensure_synthetic_shards(root: str | Path, sequences: int = 8, frames: int = 24, val_sequences: int = 2,
+                            seed: int = 0, height: int = 320, width: int = 640, workers: int = 1) -> Path:
+    """Build ``<root>/synthetic`` (train and val splits) unless its shards exist; returns the dataset folder.
+
+    This is what ``python -m data_prep synthetic --out ROOT`` does; the quickstart data config passes it to
+    ``ShardDataModule(build_synthetic=...)`` so the shards are built on first use.
+    """
+    root = Path(root)
+    folder = root / "synthetic"
+    have_train = any(folder.glob("train-*.tar"))
+    have_val = val_sequences <= 0 or any(folder.glob("val-*.tar"))
+    if have_train and have_val:
+        return folder
+    log.info("building the synthetic shards under %s (first use)", folder)
+    for split, n in (("train", sequences), ("val", val_sequences)):
+        if n <= 0:
+            continue
+        reader = SyntheticReader(split=split, sequences=n, frames=frames, seed=seed, height=height, width=width)
+        build(reader, root, BuildOptions(split=split, height=height, width=width, shard_frames=frames,
+                                         workers=workers, progress=False))
+    return folder

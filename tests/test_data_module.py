@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 
@@ -13,8 +14,9 @@ import webdataset as wds
 from data_prep.build import BuildOptions
 from data_prep.shards.codec import decode_depth, decode_depth_png, encode_depth, encode_depth_png
 from data_prep.shards.writer import AtomicShardWriter
+from data_prep.synthetic import ensure_synthetic_shards
 from gcrafter.data.datamodule import ShardDataModule
-from gcrafter.data.shards import ShardsNotFound, ensure_synthetic_shards
+from gcrafter.data.shards import ShardsNotFound
 from gcrafter.data.stream import SKIPPED, _Filler, _Job, split_urls
 from gcrafter.data.tario import tar_samples
 from gcrafter.geometry import clip_scale, depth_to_points
@@ -268,6 +270,16 @@ def test_ensure_synthetic_builds_once(tmp_path):
                          num_frames=(2, 2), epoch_batches=1, resolution=(12, 24))
     b = next(iter(dm.train_dataloader()))
     assert b["depth"].shape == (2, 2, 12, 24) and b["key"][0].startswith("synthetic/scene_0000/")
+
+
+def test_the_module_builds_synthetic_shards_through_the_given_callable(tmp_path):
+    build = functools.partial(ensure_synthetic_shards, sequences=1, frames=2, val_sequences=1, height=24, width=48)
+    dm = ShardDataModule(root=str(tmp_path), datasets={"synthetic": 1}, batch_size=1, num_workers=0,
+                         num_frames=(2, 2), epoch_batches=1, build_synthetic=build)
+    dm.prepare_data()
+    assert next(iter(dm.train_dataloader()))["depth"].shape == (1, 2, 24, 48)
+    with pytest.raises(ValueError, match="build_synthetic must be a callable"):
+        ShardDataModule(root=str(tmp_path), build_synthetic=True)
 
 
 def test_bad_arguments_name_the_key(shards):

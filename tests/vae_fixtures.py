@@ -147,7 +147,7 @@ def compose_vae(overrides: list[str], hydra_node: bool = True):
 
 def build_tiny_shards(root) -> str:
     """Synthetic schema-v1 shards at 32x64 (2 train + 1 val sequence of 6 frames) under ``root``."""
-    from gcrafter.data.shards import ensure_synthetic_shards
+    from data_prep.synthetic import ensure_synthetic_shards
 
     ensure_synthetic_shards(root, sequences=2, frames=6, val_sequences=1, seed=0, height=32, width=64)
     return str(root)

@@ -38,4 +38,4 @@ val_clips: 2
 val_frames: null
 val_batch_size: null
 priors: auto
-build_synthetic: false
+build_synthetic: null

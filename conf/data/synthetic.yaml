@@ -23,8 +23,9 @@ val_clips: 2
 val_frames: null                # default: num_frames[1]
 val_batch_size: null            # default: batch_size
 priors: auto                    # auto | require | ignore
-build_synthetic: true
-synthetic:
+build_synthetic:                # built on first use: data_prep.synthetic.ensure_synthetic_shards(root, ...)
+  _target_: data_prep.synthetic.ensure_synthetic_shards
+  _partial_: true
   sequences: 8
   frames: 24
   val_sequences: 2

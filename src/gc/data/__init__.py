@@ -15,7 +15,6 @@ _LAZY = {
     "Source": "stream",
     "SKIPPED": "stream",
     "decode_window": "decode",
-    "ensure_synthetic_shards": "shards",
     "list_shards": "shards",
     "ShardsNotFound": "shards",
     "make_targets": "targets",

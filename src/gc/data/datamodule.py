@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import logging
 import os
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 
 import lightning as L
 import torch
@@ -19,7 +19,7 @@ import torch.distributed as dist
 import webdataset as wds
 from torch.utils.data import DataLoader
 
-from .shards import ShardsNotFound, dataset_manifest, ensure_synthetic_shards, list_shards
+from .shards import ShardsNotFound, dataset_manifest, list_shards
 from .stream import Source, TrainStream, ValStream
 from .targets import REPRESENTATIONS, make_targets
 
@@ -97,8 +97,8 @@ class ShardDataModule(L.LightningDataModule):
         val_clips: validation clips per dataset; val_frames: their ``T`` (default ``num_frames[1]``);
         val_batch_size: default ``batch_size``.
         priors: ``auto`` | ``require`` | ``ignore`` (prior members ``NNN.prior.png``).
-        build_synthetic: build ``<root>/synthetic`` on first use (quickstart); synthetic: its size
-            (``sequences``, ``frames``, ``val_sequences``, ``seed``, ``height``, ``width``).
+        build_synthetic: ``f(root)`` that builds ``<root>/synthetic`` when missing (the quickstart config
+            passes ``data_prep.synthetic.ensure_synthetic_shards`` with its size); None = shards exist.
     """
 
     def __init__(
@@ -123,8 +123,7 @@ class ShardDataModule(L.LightningDataModule):
         val_frames: int | None = None,
         val_batch_size: int | None = None,
         priors: str = "auto",
-        build_synthetic: bool = False,
-        synthetic: dict | None = None,
+        build_synthetic: Callable[[str], object] | None = None,
         persistent_workers: bool = True,
         prefetch_factor: int = 2,
         pin_memory: bool | None = None,
@@ -154,7 +153,10 @@ class ShardDataModule(L.LightningDataModule):
             self.num_frames[1] if mode == "clip" else 1)
         self.val_batch_size = int(val_batch_size or batch_size)
         self.priors = priors
-        self.build_synthetic, self.synthetic = bool(build_synthetic), dict(synthetic or {})
+        if build_synthetic is not None and not callable(build_synthetic):
+            raise ValueError("build_synthetic must be a callable f(root) (e.g. data_prep.synthetic."
+                             f"ensure_synthetic_shards, _partial_: true in Hydra) or null, got {build_synthetic!r}")
+        self.build_synthetic = build_synthetic
         self.persistent_workers, self.prefetch_factor = bool(persistent_workers), int(prefetch_factor)
         self.pin_memory = torch.cuda.is_available() if pin_memory is None else bool(pin_memory)
         self.train_sources: list[Source] | None = None
@@ -164,14 +166,14 @@ class ShardDataModule(L.LightningDataModule):
 
     def prepare_data(self) -> None:
         """Build the synthetic shards on first use (rank 0 only, under Lightning)."""
-        if self.build_synthetic and "synthetic" in self.weights:
-            ensure_synthetic_shards(self.root, **self.synthetic)
+        if self.build_synthetic is not None and "synthetic" in self.weights:
+            self.build_synthetic(self.root)
 
     def setup(self, stage: str | None = None) -> None:
         if self.train_sources is not None:
             return
-        if self.build_synthetic and "synthetic" in self.weights:
-            ensure_synthetic_shards(self.root, **self.synthetic)  # no-op when prepare_data already built them
+        if self.build_synthetic is not None and "synthetic" in self.weights:
+            self.build_synthetic(self.root)  # no-op when prepare_data already built them
         train, val = [], []
         for name, weight in self.weights.items():
             urls = tuple(list_shards(self.root, name, self.split))

@@ -1,5 +1,4 @@
-"""Finding shard sets on disk (``<root>/<dataset>/<split>-%06d.tar`` + ``manifest.json``), and building the
-procedural ``synthetic`` set on first use."""
+"""Finding shard sets on disk: ``<root>/<dataset>/<split>-%06d.tar`` and ``manifest.json``."""
 
 from __future__ import annotations
 
@@ -7,7 +6,7 @@ import json
 import logging
 from pathlib import Path
 
-__all__ = ["ShardsNotFound", "dataset_manifest", "ensure_synthetic_shards", "list_shards"]
+__all__ = ["ShardsNotFound", "dataset_manifest", "list_shards"]
 
 log = logging.getLogger(__name__)
 
@@ -45,28 +44,3 @@ def dataset_manifest(root: str | Path, dataset: str) -> dict | None:
     except ValueError as exc:
         log.warning("ignoring unreadable %s: %s", path, exc)
         return None
-
-
-def ensure_synthetic_shards(root: str | Path, sequences: int = 8, frames: int = 24, val_sequences: int = 2,
-                            seed: int = 0, height: int = 320, width: int = 640, workers: int = 1) -> Path:
-    """Build ``<root>/synthetic`` (train and val splits) with ``data_prep``'s renderer unless it exists.
-
-    Returns the dataset folder. This is what ``python -m data_prep synthetic --out ROOT`` does.
-    """
-    root = Path(root)
-    folder = root / "synthetic"
-    have_train = any(folder.glob("train-*.tar"))
-    have_val = val_sequences <= 0 or any(folder.glob("val-*.tar"))
-    if have_train and have_val:
-        return folder
-    from data_prep.build import BuildOptions, build  # lazy: data_prep is only needed to create shards
-    from data_prep.synthetic import SyntheticReader
-
-    log.info("building the synthetic shards under %s (first use)", folder)
-    for split, n in (("train", sequences), ("val", val_sequences)):
-        if n <= 0:
-            continue
-        reader = SyntheticReader(split=split, sequences=n, frames=frames, seed=seed, height=height, width=width)
-        build(reader, root, BuildOptions(split=split, height=height, width=width, shard_frames=frames,
-                                         workers=workers, progress=False))
-    return folder
