@@ -37,7 +37,7 @@ from data_prep.synthetic import SyntheticReader, ensure_synthetic_shards
 from gcrafter.data.codec import member
 from gcrafter.data.datamodule import ShardDataModule
 from gcrafter.data.shards import list_shards
-from gcrafter.data.tario import iter_tar_members
+from gcrafter.data.tario import member_bytes, tar_samples
 
 PAPER_ZOOM = (1.0, 1.5)  # conf/data/mix.yaml random_resize
 MIN_LOADER_VS_DECODE = 0.6  # the headline: the worst wall-clock row's loader / decode ratio
@@ -67,15 +67,11 @@ def make_sets(tmp: str, shards: Path | None) -> dict[str, str]:
 def frame_bytes(urls: list[str], limit: int) -> list[tuple[bytes, bytes]]:
     """``(jpeg, png)`` bytes of up to ``limit`` frames from the shards."""
     out: list[tuple[bytes, bytes]] = []
-    for url in urls:
-        with open(url, "rb") as f:
-            members = dict(iter_tar_members(f))
-        keys = sorted({name.rsplit(".", 3)[0] for name in members if name.endswith(".meta.json")})
-        for key in keys:
-            i = 0
-            while f"{key}.{member(i, 'rgb.jpg')}" in members and len(out) < limit:
-                out.append((members[f"{key}.{member(i, 'rgb.jpg')}"], members[f"{key}.{member(i, 'depth.png')}"]))
-                i += 1
+    for sample in tar_samples([{"url": u} for u in urls], lambda exn: False):
+        i = 0
+        while member(i, "rgb.jpg") in sample and len(out) < limit:
+            out.append((member_bytes(sample[member(i, "rgb.jpg")]), member_bytes(sample[member(i, "depth.png")])))
+            i += 1
         if len(out) >= limit:
             break
     return out

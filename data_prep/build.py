@@ -32,6 +32,7 @@ from data_prep.shards.codec import JPEG_QUALITY, PNG_COMPRESSION, SCHEMA_VERSION
 from data_prep.shards.manifest import read_manifest, sha256_file, write_json_atomic, write_manifest
 from data_prep.shards.writer import AtomicShardWriter, ClipRecord, encode_clip, json_frame_id
 from gcrafter.data.resample import crop_intrinsics_np, resample_nearest, resample_rgb, zoom_crop
+from gcrafter.data.tario import index_path, write_index
 
 __all__ = ["BuildOptions", "BuildResult", "PlannedClip", "build", "cover_resize_frame", "plan_clips", "plan_shards"]
 
@@ -259,6 +260,8 @@ def _is_complete(path: Path, fingerprint: str) -> dict | None:
         return info if not path.exists() else None
     if not path.exists() or path.stat().st_size != record["bytes"] or sha256_file(path) != record["sha256"]:
         return None
+    if not index_path(path).exists():  # a shard built before member indexes: index it, keep it
+        write_index(path)
     return info
 
 
@@ -279,6 +282,7 @@ def build_shard(reader: Reader, path: Path, clips: list[PlannedClip], fingerprin
     else:
         writer.abort()
         path.unlink(missing_ok=True)
+        index_path(path).unlink(missing_ok=True)
         record = None
     result = ShardResult(path.name, record, dict(skips.counts), skips.examples)
     side = _sidecar(path)
@@ -350,6 +354,7 @@ def _cleanup(dataset_dir: Path, split: str, keep: set[str]) -> None:
             log.warning("removing %s: not part of the current build plan", tar)
             tar.unlink()
             _sidecar(tar).unlink(missing_ok=True)
+            index_path(tar).unlink(missing_ok=True)
 
 
 def build(reader: Reader, out_root: str | Path, opts: BuildOptions) -> BuildResult:

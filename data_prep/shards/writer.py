@@ -1,5 +1,6 @@
 """Clip -> WebDataset sample (schema v1), and an atomic, reproducible shard writer around ``wds.TarWriter``.
 
+Each committed shard gets its member index beside it (``<shard>.index.json``, :mod:`gcrafter.data.tario`).
 A sample holds ``meta.json`` and, per frame ``NNN`` from ``000``, ``NNN.rgb.jpg`` and ``NNN.depth.png``.
 Values are pre-encoded ``bytes`` so that webdataset's own encoders (JPEG quality 100, 8-bit PNG) never run.
 """
@@ -14,6 +15,7 @@ import numpy as np
 import webdataset as wds
 
 from data_prep.readers.base import RawFrame
+from gcrafter.data.tario import write_index
 
 from .codec import (
     SCHEMA_VERSION,
@@ -101,7 +103,8 @@ def encode_clip(clip: ClipRecord) -> dict:
 
 
 class AtomicShardWriter:
-    """Write one shard under a temporary name and rename it into place only when complete.
+    """Write one shard under a temporary name and rename it into place only when complete (its member
+    index is written just before).
 
     Use as a context manager: a clean exit commits (rename), an exception removes the temporary file.
     Members carry a fixed mtime, so identical samples give byte-identical tars.
@@ -129,6 +132,7 @@ class AtomicShardWriter:
         self._file.flush()
         os.fsync(self._file.fileno())
         self._file.close()
+        write_index(self.tmp, self.path)
         os.replace(self.tmp, self.path)
         self.record = shard_record(self.path, self.samples, self.frames)
         return self.record

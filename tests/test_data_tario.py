@@ -1,0 +1,116 @@
+"""Shard reading through the member index: samples equal webdataset's, members are read lazily and checked
+against their CRC-32, stale or missing indexes are named or fall back, and ``data_prep index`` writes them."""
+
+from __future__ import annotations
+
+import json
+import logging
+import shutil
+
+import pytest
+import webdataset as wds
+
+from data_prep.__main__ import main as data_prep_main
+from gcrafter.data.codec import CorruptMember
+from gcrafter.data.tario import LazyMember, build_index, index_path, member_bytes, tar_samples
+from tests.data_fixtures import fake_clip_shards
+
+
+@pytest.fixture(scope="module")
+def shards(tmp_path_factory):
+    return fake_clip_shards(tmp_path_factory.mktemp("tario"), n_seq=2)  # 2 shards of two 4-frame clips
+
+
+def _urls(root):
+    return sorted(str(p) for p in (root / "fake").glob("*.tar"))
+
+
+def _read(urls, errors=None):
+    """Every sample as ``{suffix: bytes}`` (members read) via ``tar_samples``; errors collected."""
+    def handler(exc):
+        if errors is not None:
+            errors.append(exc)
+        return True
+
+    return [{k: (v if k.startswith("__") else member_bytes(v)) for k, v in s.items()}
+            for s in tar_samples([{"url": u} for u in urls], handler)]
+
+
+def _reference(urls):
+    return [{k: v for k, v in s.items() if k in ("__key__", "__url__") or not k.startswith("__")}
+            for s in wds.DataPipeline(wds.SimpleShardList(urls), wds.tarfile_to_samples())]
+
+
+def test_built_shards_have_an_index_and_read_like_webdataset(shards):
+    urls = _urls(shards)
+    assert all(index_path(u).exists() for u in urls)
+    assert _read(urls) == _reference(urls)  # same keys, urls, suffixes and bytes
+    lazy = next(iter(tar_samples([{"url": urls[0]}], lambda e: True)))
+    assert isinstance(lazy["000.rgb.jpg"], LazyMember) and isinstance(lazy["meta.json"], bytes)
+    index = json.loads(index_path(urls[0]).read_text())
+    assert index == build_index(urls[0]) and index["shard"] == "train-000000.tar"
+
+
+def test_a_damaged_member_is_named_and_only_its_sample_is_lost(shards, tmp_path):
+    src = _urls(shards)[0]
+    bad = tmp_path / "train-000000.tar"
+    shutil.copy(src, bad)
+    shutil.copy(index_path(src), index_path(bad))
+    index = json.loads(index_path(bad).read_text())
+    key, members = index["samples"][0]
+    suffix, offset, size, _ = next(m for m in members if m[0] == "001.rgb.jpg")
+    with open(bad, "r+b") as f:  # flip one byte inside a frame: same size, different content
+        f.seek(offset + size // 2)
+        byte = f.read(1)
+        f.seek(offset + size // 2)
+        f.write(bytes([byte[0] ^ 0xFF]))
+    samples = list(tar_samples([{"url": str(bad)}], lambda e: True))
+    assert len(samples) == 2
+    member_bytes(samples[0]["000.rgb.jpg"])  # the intact members still read
+    with pytest.raises(CorruptMember, match=rf"{bad}: member {key}.001.rgb.jpg .*CRC-32"):
+        member_bytes(samples[0]["001.rgb.jpg"])
+    meta_offset = next(m for m in members if m[0] == "meta.json")[1]
+    with open(bad, "r+b") as f:
+        f.seek(meta_offset)
+        f.write(b"X")
+    errors = []
+    assert [s["__key__"] for s in _read([str(bad)], errors)] == [index["samples"][1][0]]  # the other sample
+    assert len(errors) == 1 and "meta.json" in str(errors[0]) and str(bad) in errors[0].args
+
+
+def test_a_stale_index_is_named_and_a_missing_one_falls_back(shards, tmp_path, caplog):
+    src = _urls(shards)[0]
+    stale = tmp_path / "train-000000.tar"
+    stale.write_bytes(open(src, "rb").read() + b"\0" * 1024)  # rewritten: another size
+    shutil.copy(index_path(src), index_path(stale))
+    errors = []
+    assert _read([str(stale)], errors) == [] and len(errors) == 1
+    assert "does not describe" in str(errors[0]) and str(index_path(stale)) in str(errors[0])
+    index_path(stale).unlink()
+    with caplog.at_level(logging.WARNING, logger="gcrafter.data.tario"):
+        plain = _read([str(stale)])
+        _read([str(stale)])
+    assert [s["__key__"] for s in plain] == [s["__key__"] for s in _reference([src])]
+    assert sum("has no member index" in r.message for r in caplog.records) == 1  # once per shard
+
+
+def test_a_truncated_shard_reports_each_visit_and_keeps_the_complete_samples(shards, tmp_path):
+    data = open(_urls(shards)[0], "rb").read()
+    bad = tmp_path / "train-000000.tar"
+    bad.write_bytes(data[: len(data) // 2 + 100])  # cut inside a member, no index: webdataset's reader
+    errors = []
+    first, second = _read([str(bad)], errors), _read([str(bad)], errors)
+    assert len(errors) == 2 and first == second and len(first) >= 1
+
+
+def test_data_prep_index_writes_missing_and_stale_indexes(shards, tmp_path, capsys):
+    folder = tmp_path / "fake"
+    shutil.copytree(shards / "fake", folder)
+    urls = _urls(tmp_path)
+    index_path(urls[0]).unlink()
+    index_path(urls[1]).write_text('{"schema": 1, "bytes": 3}')
+    assert data_prep_main(["index", str(folder)]) == 0
+    assert "2 written, 0 already current" in capsys.readouterr().out
+    assert _read(urls) == _reference(urls)
+    assert data_prep_main(["index", str(tmp_path)]) == 0
+    assert "0 written, 2 already current" in capsys.readouterr().out
