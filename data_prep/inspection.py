@@ -1,4 +1,9 @@
-"""Statistics and a contact sheet of schema-v1 shard sets (``python -m data_prep inspect PATH``)."""
+"""Statistics and a contact sheet of schema-v1 shard sets (``python -m data_prep inspect PATH``).
+
+Every unreadable shard (tar error, stale member index) and every unreadable member found is named in
+``DatasetStats.unreadable``; the sheet is drawn from samples whose first frame decodes. ``verify=True``
+also reads and decodes every member of every sample (each read is CRC-checked against the member index).
+"""
 
 from __future__ import annotations
 
@@ -11,8 +16,9 @@ import cv2
 import numpy as np
 
 from data_prep.shards.manifest import read_manifest
+from gcrafter.data.codec import decode_depth_png, decode_rgb_jpeg, member
 from gcrafter.data.decode import decode_window, sample_meta
-from gcrafter.data.tario import tar_samples
+from gcrafter.data.tario import member_bytes, tar_samples
 
 __all__ = ["DatasetStats", "contact_sheet", "dataset_dirs", "inspect_dataset", "render_sheet"]
 
@@ -59,6 +65,7 @@ class DatasetStats:
     video: Counter = field(default_factory=Counter)
     with_priors: int = 0
     broken: Counter = field(default_factory=Counter)
+    unreadable: list[str] = field(default_factory=list)  # "<shard>[ <key>.<member>]: reason", one per problem
     manifest: dict | None = None
 
     def rows(self) -> list[tuple[str, str]]:
@@ -81,7 +88,8 @@ class DatasetStats:
             ("horizontal FoV deg min/median/max", fmt(self.fov_x)),
             ("metric / video", f"{dict(self.metric)} / {dict(self.video)}"),
             ("samples with priors", str(self.with_priors)),
-            ("unreadable samples", str(sum(self.broken.values())) + (f" {dict(self.broken)}" if self.broken else "")),
+            ("unreadable shards/samples/members", str(sum(self.broken.values())) +
+             (f" {dict(self.broken)}" if self.broken else "")),
         ]
         if self.manifest:
             sk = self.manifest.get("skipped", {})
@@ -89,17 +97,39 @@ class DatasetStats:
         return out
 
 
-def _handler(stats: DatasetStats):
+def _handler(stats: DatasetStats, shard: Path):
     def handler(exn: Exception) -> bool:
         stats.broken[type(exn).__name__] += 1
+        stats.unreadable.append(f"{shard}: {type(exn).__name__}: {exn.args[0] if exn.args else exn}")
         return True
 
     return handler
 
 
-def inspect_dataset(folder: str | Path, keep_samples: int = 4) -> tuple[DatasetStats, list[dict]]:
+_DECODERS = {"rgb.jpg": decode_rgb_jpeg, "depth.png": decode_depth_png, "prior.png": decode_depth_png}
+
+
+def unreadable_members(sample: dict, positions) -> list[str]:
+    """``"<key>.<member>: reason"`` for each member of frames ``positions`` that is missing or does not decode."""
+    out = []
+    for p in positions:
+        for kind, decode in _DECODERS.items():
+            name = member(p, kind)
+            if name not in sample:
+                if kind != "prior.png":
+                    out.append(f"{sample['__key__']}.{name}: missing")
+                continue
+            try:
+                decode(member_bytes(sample[name]))
+            except Exception as exc:  # named in the report, never fatal
+                out.append(f"{sample['__key__']}.{name}: {type(exc).__name__}: {exc}")
+    return out
+
+
+def inspect_dataset(folder: str | Path, keep_samples: int = 4, verify: bool = False) -> tuple[DatasetStats, list[dict]]:
     """Read every ``meta.json`` of a dataset folder; returns the statistics and up to ``keep_samples`` raw
-    samples spread over the shards (for the contact sheet)."""
+    samples spread over the shards whose first frame decodes (for the contact sheet). ``verify``: also read
+    and decode every member."""
     folder = Path(folder)
     stats = DatasetStats(folder.name, manifest=read_manifest(folder))
     shards = sorted(folder.glob("*.tar"))
@@ -109,11 +139,12 @@ def inspect_dataset(folder: str | Path, keep_samples: int = 4) -> tuple[DatasetS
         split = shard.name.rsplit("-", 1)[0]
         stats.shards[split] += 1
         taken = 0
-        for sample in tar_samples([{"url": str(shard)}], _handler(stats)):
+        for sample in tar_samples([{"url": str(shard)}], _handler(stats, shard)):
             try:
                 meta = sample_meta(sample)
-            except Exception as exc:  # counted, reported in the table
+            except Exception as exc:  # counted, named, reported in the table
                 stats.broken[type(exc).__name__] += 1
+                stats.unreadable.append(f"{shard} {sample.get('__key__')}.meta.json: {type(exc).__name__}: {exc}")
                 continue
             n, H, W = len(meta["frame_ids"]), int(meta["height"]), int(meta["width"])
             stats.samples[split] += 1
@@ -131,9 +162,18 @@ def inspect_dataset(folder: str | Path, keep_samples: int = 4) -> tuple[DatasetS
             stats.metric[bool(meta["metric"])] += 1
             stats.video[bool(meta["video"])] += 1
             stats.with_priors += "prior" in meta
-            if taken < per_shard and len(kept) < keep_samples:
-                kept.append(sample)
-                taken += 1
+            want = taken < per_shard and len(kept) < keep_samples
+            bad = unreadable_members(sample, range(n) if verify else [0] if want else [])
+            if want and not any(b.startswith(f"{sample['__key__']}.000.") for b in bad):
+                try:
+                    decode_window(sample, [0])  # what the sheet draws
+                    kept.append(sample)
+                    taken += 1
+                except Exception as exc:  # e.g. a frame whose size disagrees with meta.json
+                    bad.append(f"{sample['__key__']} frame 0: {type(exc).__name__}: {exc}")
+            if bad:
+                stats.broken["unreadable member"] += len(bad)
+                stats.unreadable.extend(f"{shard} {b}" for b in bad)
     return stats, kept
 
 

@@ -53,8 +53,8 @@ class LazyMember:
         data = os.pread(self.stream.fileno(), self.size, self.offset)
         if len(data) != self.size or zlib.crc32(data) != self.crc:
             raise CorruptMember(f"{self.stream.name}: member {self.name} ({len(data)} of {self.size} bytes at "
-                                f"{self.offset}) does not match its index (CRC-32); the shard is damaged or was "
-                                "rewritten after indexing (rewrite the index: python -m data_prep index)")
+                                f"{self.offset}) does not match the CRC-32 of its index: the shard is damaged "
+                                "(rebuild it) or was changed after indexing")
         return data
 
     def __len__(self) -> int:
