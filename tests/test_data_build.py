@@ -128,6 +128,21 @@ def test_rebuild_with_other_arguments_replaces_stale_shards(tmp_path):
     res = build_fake(tmp_path, n_seq=2, n_frames=10,
                      opts=BuildOptions(clip_len=10, height=16, width=32, shard_frames=20, progress=False))
     assert res.built == 1 and [p.name for p in folder.glob("train-*.tar")] == ["train-000000.tar"]
+    assert sorted(p.name for p in folder.glob("*.index.json")) == ["train-000000.tar.index.json"]  # stale ones gone
+
+
+def test_shards_get_identical_member_indexes_and_a_rerun_indexes_older_shards(tmp_path):
+    build_fake(tmp_path, out=tmp_path / "a", n_seq=2, n_frames=10)
+    build_fake(tmp_path, out=tmp_path / "b", n_seq=2, n_frames=10)
+    a, b = tmp_path / "a" / "fake", tmp_path / "b" / "fake"
+    idx = {p.name: p.read_bytes() for p in sorted(a.glob("*.tar.index.json"))}
+    assert len(idx) == 3 and idx == {p.name: p.read_bytes() for p in sorted(b.glob("*.tar.index.json"))}
+    assert not list(a.glob(".*tmp*"))
+    (a / "train-000001.tar.index.json").unlink()  # a shard built before member indexes
+    stamp = (a / "train-000001.tar").stat().st_mtime_ns
+    res = build_fake(tmp_path, out=tmp_path / "a", n_seq=2, n_frames=10)
+    assert (res.built, res.reused) == (0, 3) and (a / "train-000001.tar").stat().st_mtime_ns == stamp
+    assert (a / "train-000001.tar.index.json").read_bytes() == idx["train-000001.tar.index.json"]
 
 
 @pytest.mark.slow
