@@ -5,9 +5,9 @@ Training, per DataLoader worker (``rank`` and ``world_size`` are captured in the
 1. each dataset's shard list is split by rank, then by worker (disjoint shards whenever there are enough;
    otherwise the split falls back to a coarser level and logs it), and resampled with
    ``wds.ResampledShards(deterministic=True)`` seeded by ``(seed, rank, worker, epoch)``;
-2. tars are expanded into raw samples (bytes) by :func:`gcrafter.data.tario.tar_samples` (webdataset's
-   ``url_opener`` and ``group_by_keys`` around a fast header parser), the datasets are mixed by weight, and
-   ``wds.shuffle`` shuffles the still-encoded samples;
+2. tars are expanded into raw samples by :func:`gcrafter.data.tario.tar_samples` (members left in the
+   shard through its member index until decoded), the datasets are mixed by weight, and ``wds.shuffle``
+   shuffles the still-encoded samples;
 3. samples are batched: clip mode draws one ``T`` per batch from ``num_frames`` and a random ``T``-frame
    window per clip (clips shorter than ``T`` wait in a small buffer for a smaller ``T``); image mode draws
    ``frames_per_clip`` single frames per clip and shuffles them. Only the chosen frames are decoded.
@@ -124,7 +124,7 @@ def _tar_handler(exn: Exception) -> bool:
 
 
 def _read_tars(src):
-    """Pipeline stage: shard urls -> raw samples (fast tar reader, webdataset grouping, counted errors)."""
+    """Stream stage: shard urls -> raw samples (member index or webdataset's reader, counted errors)."""
     return tar_samples(src, _tar_handler)
 
 
