@@ -6,8 +6,15 @@ crop ``[y0:y0+out_h, x0:x0+out_w]``. Output pixel centre ``j`` maps to input coo
 ``CoverCrop.apply_to_intrinsics`` assumes. RGB is resampled with ``INTER_AREA`` when shrinking (resize,
 then crop) and bilinearly otherwise, by one ``warpAffine`` that computes only the output pixels (the
 random-resize zoom would otherwise resize up to 2.25x the output and then throw most of it away); depth
-codes and masks take the nearest input pixel (two ``take``s, 6x faster than 2-D fancy indexing), so valid
-and invalid values are never blended.
+masks take the nearest input pixel (two ``take``s, 6x faster than 2-D fancy indexing).
+
+Depth (and stored priors) follow :func:`resample_depth`, the mask-aware rule: bilinear at the same
+output-to-input mapping as the RGB warp where the 2x2 input samples that contribute are all valid and close
+in depth (relative spread ``(max - min) / min <= max_rel_spread``, default :data:`MAX_REL_SPREAD`);
+elsewhere (depth discontinuities, the edge of the valid region) only the contributing samples that are
+valid and within ``max_rel_spread`` of the nearest sample keep their bilinear weights (renormalised), so
+the result is the nearest sample's surface and never a blend across an edge or with an invalid pixel.
+Validity is the nearest sample's (the mask is resampled by nearest).
 """
 
 from __future__ import annotations
@@ -19,11 +26,16 @@ import numpy as np
 
 from gcrafter.geometry import CoverCrop, cover_crop_params
 
+MAX_REL_SPREAD = 0.05  # 2x2 depth samples within 5% of each other are one smooth surface (see resample_depth)
+
 __all__ = [
+    "MAX_REL_SPREAD",
+    "bilinear_taps",
     "crop_intrinsics_np",
     "crop_intrinsics_one",
     "is_identity",
     "nearest_indices",
+    "resample_depth",
     "resample_nearest",
     "resample_rgb",
     "take_nearest",
@@ -113,3 +125,80 @@ def crop_intrinsics_one(K, crop: CoverCrop) -> tuple[float, float, float, float]
     fx, fy, cx, cy = (float(v) for v in K)
     sx, sy = crop.scale_x, crop.scale_y
     return fx * sx, fy * sy, cx * sx + (0.5 * sx - 0.5 - crop.x0), cy * sy + (0.5 * sy - 0.5 - crop.y0)
+
+
+def _axis_taps(n_out: int, offset: int, n_in: int, resized: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Bilinear taps along one axis: ``(i0 [n_out], i1 [n_out], w1 [n_out])``, the input coordinate of output
+    ``j`` being ``(j + offset + 0.5) * n_in / resized - 0.5`` (clamped to the image: replicated border).
+    ``i1 = i0`` where ``w1 = 0``, so a sample with no weight is never one that must be valid."""
+    x = (np.arange(n_out, dtype=np.float64) + offset + 0.5) * (n_in / resized) - 0.5
+    x = np.clip(x, 0.0, n_in - 1)
+    i0 = np.floor(x).astype(np.int64)
+    w1 = x - i0
+    i1 = np.where(w1 > 0, np.minimum(i0 + 1, n_in - 1), i0)
+    return i0, i1, w1
+
+
+@functools.lru_cache(maxsize=256)  # pure; the result's arrays are shared: read them, never modify them
+def bilinear_taps(crop: CoverCrop) -> tuple[tuple[np.ndarray, ...], tuple[np.ndarray, ...]]:
+    """``((r0, r1, wy) [out_h], (c0, c1, wx) [out_w])``: the 2x2 input samples and weights of each output pixel
+    (the RGB warp's pixel-centre mapping, also the one :func:`crop_intrinsics_np` assumes)."""
+    return (_axis_taps(crop.out_h, crop.y0, crop.in_h, crop.resized_h),
+            _axis_taps(crop.out_w, crop.x0, crop.in_w, crop.resized_w))
+
+
+def resample_depth(depth: np.ndarray, crop: CoverCrop, max_rel_spread: float = MAX_REL_SPREAD,
+                   mask: np.ndarray | None = None) -> np.ndarray:
+    """Mask-aware resampling of depth ``[..., H, W]`` (0 = invalid) -> float32 ``[..., out_h, out_w]`` (0 = invalid).
+
+    The rule (module docstring): where the contributing samples of the 2x2 footprint are all valid and
+    ``max / min - 1 <= max_rel_spread``, plain bilinear; otherwise the bilinear weights of the samples that
+    are invalid or differ from the nearest sample by more than ``max_rel_spread`` (relative to it) are
+    dropped and the rest renormalised; 0 where the nearest sample is invalid. So a smooth surface is
+    interpolated, an edge stays a step (every output depth lies within ``max_rel_spread`` of its nearest
+    input sample), and an invalid pixel never contributes. ``mask`` (same shape as ``depth``, bool) marks
+    valid samples when given; otherwise valid means finite and > 0.
+    """
+    if depth.shape[-2:] != (crop.in_h, crop.in_w):
+        raise ValueError(f"resample_depth: depth is {depth.shape[-2:]}, crop expects {(crop.in_h, crop.in_w)}")
+    valid = np.isfinite(depth) & (depth > 0)
+    if mask is not None:
+        valid &= mask.astype(bool, copy=False)
+    z = np.where(valid, depth, 0.0).astype(np.float32, copy=False)  # [..., H, W], 0 = invalid
+    if is_identity(crop):
+        return z
+    (r0, r1, wy), (c0, c1, wx) = bilinear_taps(crop)
+    wy = wy.astype(np.float32)[:, None]  # [h, 1]
+    wx = wx.astype(np.float32)  # [w]
+    top, bottom = z.take(r0, axis=-2), z.take(r1, axis=-2)  # [..., h, W] each
+    rows = top + wy * (bottom - top)  # [..., h, W] bilinear along y
+    out = rows.take(c0, axis=-1)
+    out += wx * (rows.take(c1, axis=-1) - out)  # [..., h, w] plain bilinear
+    lo_rows, hi_rows = np.minimum(top, bottom), np.maximum(top, bottom)  # [..., h, W]
+    lo = np.minimum(lo_rows.take(c0, axis=-1), lo_rows.take(c1, axis=-1))  # [..., h, w] min of the 2x2
+    hi = np.maximum(hi_rows.take(c0, axis=-1), hi_rows.take(c1, axis=-1))  # [..., h, w] max of the 2x2
+    smooth = (lo > 0) & (hi - lo <= np.float32(max_rel_spread) * lo)  # [..., h, w]
+    edge = np.nonzero(~smooth)
+    if edge[0].size:
+        out[edge] = _edge_values(z, edge, (r0, r1, wy[:, 0]), (c0, c1, wx), crop, max_rel_spread)
+    return out
+
+
+def _edge_values(z: np.ndarray, edge: tuple[np.ndarray, ...], ytaps, xtaps, crop: CoverCrop,
+                 max_rel_spread: float) -> np.ndarray:
+    """Depth at the output pixels ``edge`` (an ``np.nonzero`` tuple) from the samples of the nearest sample's
+    surface: valid and within ``max_rel_spread`` of it, bilinear weights renormalised; 0 where it is invalid."""
+    lead, i, j = edge[:-2], edge[-2], edge[-1]
+    nr, nc = nearest_indices(crop)
+    zn = z[(*lead, nr[i], nc[j])]  # [n] nearest sample
+    tol = np.float32(max_rel_spread) * zn
+    acc = np.zeros(i.shape, np.float64)
+    wsum = np.zeros(i.shape, np.float64)
+    for rows, w_row in ((ytaps[0], 1.0 - ytaps[2]), (ytaps[1], ytaps[2])):
+        for cols, w_col in ((xtaps[0], 1.0 - xtaps[2]), (xtaps[1], xtaps[2])):
+            zk = z[(*lead, rows[i], cols[j])]  # [n]
+            w = w_row[i] * w_col[j] * ((zk > 0) & (np.abs(zk - zn) <= tol))
+            acc += w * zk
+            wsum += w
+    # the nearest sample has weight >= 1/4 and passes its own test whenever it is valid
+    return np.where(zn > 0, acc / np.maximum(wsum, 1e-12), 0.0).astype(np.float32)
