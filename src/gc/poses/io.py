@@ -12,10 +12,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from gcrafter.media.frames import VideoFileSource, check_images, image_files, read_frames, read_image
+
 from .tracks import Tracks
 
 __all__ = [
-    "IMAGE_EXTS",
     "Prediction",
     "load_prediction",
     "load_frames",
@@ -26,9 +27,6 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
-
-IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
-
 
 @dataclass
 class Prediction:
@@ -93,50 +91,16 @@ def load_prediction(path: str | Path) -> Prediction:
     return Prediction(pm, mask, _intrinsics_from_npz(z, T, H, W, path), path)
 
 
-def _image_files(folder: Path) -> list[Path]:
-    files = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_EXTS)
-    if not files:
-        raise ValueError(f"{folder}: folder holds no images ({', '.join(IMAGE_EXTS)})")
-    return files
-
-
-def _read_video(path: Path) -> list[np.ndarray]:
-    cap = cv2.VideoCapture(str(path))
-    if not cap.isOpened():
-        raise ValueError(f"{path}: cannot open as a video (OpenCV)")
-    out = []
-    while True:
-        ok, frame = cap.read()
-        if not ok:
-            break
-        out.append(frame)
-    cap.release()
-    if not out:
-        raise ValueError(f"{path}: video has no readable frames")
-    return out
-
-
-def load_frames(path: str | Path) -> np.ndarray:
-    """RGB frames ``[T, H, W, 3]`` uint8 from a video file (OpenCV) or a folder of images (sorted names)."""
+def load_frames(path: str | Path, allow_short: bool = False, allow_corrupt: bool = False) -> np.ndarray:
+    """RGB frames ``[T, H, W, 3]`` uint8 from a video file or a folder of images (:mod:`gcrafter.media.frames`:
+    natural name order, a short video or an incomplete image refused unless allowed)."""
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"video not found: {path}")
-    if path.is_dir():
-        imgs = []
-        for p in _image_files(path):
-            im = cv2.imread(str(p), cv2.IMREAD_COLOR)
-            if im is None:
-                raise ValueError(f"{p}: unreadable image")
-            imgs.append(im)
-    else:
-        imgs = _read_video(path)
-    shapes = {im.shape for im in imgs}
-    if len(shapes) != 1:
-        raise ValueError(f"{path}: frames have different sizes {sorted(shapes)}")
-    return np.stack([cv2.cvtColor(im, cv2.COLOR_BGR2RGB) for im in imgs])
+    return read_frames(path, allow_short=allow_short, allow_corrupt=allow_corrupt)
 
 
-def load_masks(path: str | Path) -> np.ndarray:
+def load_masks(path: str | Path, allow_short: bool = False, allow_corrupt: bool = False) -> np.ndarray:
     """Dynamic-object masks ``[T, H, W]`` bool (True = moving) from a mask video, an image folder
     (non-zero / > 127 = dynamic) or an ``.npy``/``.npz`` array (key ``masks``, ``mask`` or the only key)."""
     path = Path(path)
@@ -156,14 +120,13 @@ def load_masks(path: str | Path) -> np.ndarray:
             raise ValueError(f"{path}: masks have shape {a.shape}; expected [T, H, W]")
         return a > (0.5 if a.dtype.kind == "f" else 0)
     if path.is_dir():
-        ims = []
-        for p in _image_files(path):
-            im = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE)
-            if im is None:
-                raise ValueError(f"{p}: unreadable mask image")
-            ims.append(im)
+        files = image_files(path)
+        check_images(files, allow_corrupt)
+        ims = [read_image(p, cv2.IMREAD_GRAYSCALE) for p in files]
     else:
-        ims = [cv2.cvtColor(f, cv2.COLOR_BGR2GRAY) for f in _read_video(path)]
+        video = VideoFileSource(path, allow_short=allow_short)
+        video.count()  # the header check
+        ims = [cv2.cvtColor(f, cv2.COLOR_RGB2GRAY) for f in video.uint8_frames()]
     shapes = {im.shape for im in ims}
     if len(shapes) != 1:
         raise ValueError(f"{path}: masks have different sizes {sorted(shapes)}")

@@ -28,7 +28,7 @@ from gcrafter.data.resample import crop_intrinsics_np, nearest_indices, resample
 from gcrafter.eval.gt import ClipEntry, GTClip, load_gt, read_filename_list
 from gcrafter.eval.protocol import MAX_DEPTH
 from gcrafter.geometry import CoverCrop, clip_scale
-from gcrafter.pipeline.sources import VideoFileSource
+from gcrafter.media.frames import VideoFileSource
 from gcrafter.poses.intrinsics import estimate_intrinsics
 
 __all__ = [
