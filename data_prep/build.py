@@ -4,7 +4,8 @@ Steps: list sequences, cut non-overlapping clips of at most ``clip_len`` frames 
 per sample), group whole clips into shards of about ``shard_frames`` frames (a pure function of the
 sequence list, so reruns assign clips identically), then build the shards, in parallel over worker
 processes that each write whole shards. Every frame is cover-resized and centre-cropped to
-``height x width`` with exact intrinsics. A frame whose loading fails (any exception, e.g.
+``height x width`` with exact intrinsics (depth by the mask-aware rule, :func:`cover_resize_frame`). A frame
+whose loading fails (any exception, e.g.
 :class:`CorruptFrame`) or that has no valid depth pixel is skipped, logged and counted by reason; its clip
 is split at the gap, so no sample is ever written broken. A shard is written under a temporary name and
 renamed when complete; a sidecar ``.build/<shard>.json`` records its fingerprint and hash, so a rerun
@@ -31,7 +32,7 @@ from data_prep.readers.base import RawFrame, Reader, SequenceRef, safe_name
 from data_prep.shards.codec import JPEG_QUALITY, PNG_COMPRESSION, SCHEMA_VERSION
 from data_prep.shards.manifest import read_manifest, sha256_file, write_json_atomic, write_manifest
 from data_prep.shards.writer import AtomicShardWriter, ClipRecord, encode_clip, json_frame_id
-from gcrafter.data.resample import crop_intrinsics_np, resample_nearest, resample_rgb, zoom_crop
+from gcrafter.data.resample import crop_intrinsics_np, resample_depth, resample_rgb, zoom_crop
 
 __all__ = ["BuildOptions", "BuildResult", "PlannedClip", "build", "cover_resize_frame", "plan_clips", "plan_shards"]
 
@@ -172,14 +173,14 @@ def shard_fingerprint(args: dict, clips: list[PlannedClip]) -> str:
 
 
 def cover_resize_frame(frame: RawFrame, height: int, width: int) -> RawFrame:
-    """Cover-resize + centre crop to ``height x width``; RGB area/bilinear, depth and mask nearest, exact K."""
+    """Cover-resize + centre crop to ``height x width``: RGB area/bilinear, depth by the mask-aware rule of
+    :func:`gcrafter.data.resample.resample_depth` (bilinear on smooth surfaces, never across a depth edge or
+    with an invalid pixel; the mask is the nearest sample's), exact K."""
     h, w = frame.depth.shape
     crop = zoom_crop(h, w, height, width)
-    mask = resample_nearest(frame.mask, crop)
-    depth = resample_nearest(frame.depth.astype(np.float32, copy=False), crop)
-    depth = np.where(mask, depth, 0.0).astype(np.float32)
+    depth = resample_depth(frame.depth.astype(np.float32, copy=False), crop, mask=frame.mask)  # [h, w], 0 = invalid
     K = crop_intrinsics_np(np.asarray(frame.K, dtype=np.float64).reshape(4), crop)
-    return RawFrame(rgb=resample_rgb(frame.rgb, crop), depth=depth, mask=mask, K=K, frame_id=frame.frame_id)
+    return RawFrame(rgb=resample_rgb(frame.rgb, crop), depth=depth, mask=depth > 0, K=K, frame_id=frame.frame_id)
 
 
 # --------------------------------------------------------------------------------------------- one shard

@@ -1,9 +1,11 @@
 """Decode the chosen frames of shard samples straight into batch tensors (the batch contract).
 
 Only the frames of the chosen window are decoded (a sample's other members stay bytes). RGB JPEGs are
-decoded with OpenCV, depth PNGs as uint16 codes; codes and masks are resampled by nearest neighbour (never
-blending valid with invalid) and turned into depth through a per-clip lookup table; each clip is divided
-by its shared scale, the mean valid z over its frames (the rule of :func:`gcrafter.geometry.clip_scale`).
+decoded with OpenCV, depth PNGs as uint16 codes turned into float32 depth through the clip's lookup table,
+then resampled by the mask-aware rule of :func:`gcrafter.data.resample.resample_depth` (bilinear on a smooth
+surface, never blending across a depth edge or with an invalid pixel; the mask is the nearest sample's);
+each clip is divided by its shared scale, the mean valid z over its frames (the rule of
+:func:`gcrafter.geometry.clip_scale`), and stays float32, so the 16-bit codec is the only loss of precision.
 Priors, when present, are decoded the same way and divided by the same factor.
 
 Batch tensors are allocated once per batch and filled clip by clip: no per-clip stacking copies.
@@ -19,20 +21,11 @@ import torch
 from gcrafter.geometry import CoverCrop
 
 from .codec import CorruptMember, decode_depth_png, decode_meta, decode_rgb_jpeg, depth_lut, member
-from .resample import (
-    crop_intrinsics_np,
-    crop_intrinsics_one,
-    is_identity,
-    nearest_indices,
-    resample_rgb,
-    take_nearest,
-    zoom_crop,
-)
+from .resample import crop_intrinsics_np, crop_intrinsics_one, resample_depth, resample_rgb, zoom_crop
 from .tario import member_bytes
 
-__all__ = ["FLOAT16_MAX", "BatchBuffer", "clip_start", "decode_into", "decode_window", "has_priors", "sample_meta"]
+__all__ = ["BatchBuffer", "clip_start", "decode_into", "decode_window", "has_priors", "sample_meta"]
 
-FLOAT16_MAX = 65000.0  # normalised depth is clamped below float16's largest finite value (65504)
 MIN_SCALE = 1e-3  # clip_scale's lower clamp
 
 
@@ -80,11 +73,11 @@ def _member(sample: dict, name: str) -> bytes:
         raise CorruptMember(f"{sample.get('__key__')}: member {name!r} missing") from None
 
 
-def _codes(sample: dict, name: str, height: int, width: int, idx) -> np.ndarray:
+def _codes(sample: dict, name: str, height: int, width: int) -> np.ndarray:
     codes = decode_depth_png(_member(sample, name))
     if codes.shape != (height, width):
         raise CorruptMember(f"{sample.get('__key__')}: {name} is {codes.shape}, meta says {(height, width)}")
-    return codes if idx is None else take_nearest(codes, idx)
+    return codes
 
 
 def _zoom_nf(nf: np.ndarray, crop: CoverCrop) -> np.ndarray:
@@ -102,10 +95,10 @@ class BatchBuffer:
     """
 
     def __init__(self, B: int, T: int, h: int, w: int, priors: bool = False) -> None:
-        specs = {"rgb": ((B, T, h, w, 3), torch.uint8), "depth": ((B, T, h, w), torch.float16),
+        specs = {"rgb": ((B, T, h, w, 3), torch.uint8), "depth": ((B, T, h, w), torch.float32),
                  "mask": ((B, T, h, w), torch.bool), "K": ((B, T, 4), torch.float32)}
         if priors:
-            specs.update(prior_depth=((B, T, h, w), torch.float16), prior_mask=((B, T, h, w), torch.bool),
+            specs.update(prior_depth=((B, T, h, w), torch.float32), prior_mask=((B, T, h, w), torch.bool),
                          prior_nf=((B, T, 2), torch.float32))
         self.B, self.T = B, T
         self.t = {k: torch.empty(shape, dtype=dtype) for k, (shape, dtype) in specs.items()}
@@ -122,31 +115,22 @@ class BatchBuffer:
         return out
 
 
-def _depth_frames(sample: dict, kind: str, positions: list[int], lut: np.ndarray, H: int, W: int, idx,
-                  mask: np.ndarray) -> np.ndarray:
-    """Decode ``NNN.<kind>`` of ``positions`` frame by frame: float32 depth ``[T, h, w]`` (0 = invalid)
-    through ``lut``, and ``mask [T, h, w]`` (code > 0) written in place."""
-    depth = np.empty(mask.shape, np.float32)  # [T, h, w]
+def _depth_frames(sample: dict, kind: str, positions: list[int], lut: np.ndarray, crop: CoverCrop,
+                  depth: np.ndarray, mask: np.ndarray) -> None:
+    """Decode ``NNN.<kind>`` of ``positions`` frame by frame into ``depth [T, h, w]`` (float32, 0 = invalid:
+    codes through ``lut``, then :func:`resample_depth` by ``crop``) and ``mask [T, h, w]``, in place."""
     for t, p in enumerate(positions):
-        codes = _codes(sample, member(p, kind), H, W, idx)  # [h, w] uint16
-        np.take(lut, codes, out=depth[t], mode="wrap")  # the table covers every uint16: "wrap" never wraps (fast)
-        np.greater(codes, 0, out=mask[t])
-    return depth
+        codes = _codes(sample, member(p, kind), crop.in_h, crop.in_w)  # [H, W] uint16
+        depth[t] = resample_depth(lut[codes], crop)  # [h, w]
+        np.greater(depth[t], 0, out=mask[t])
 
 
-def _normalise_into(depth: np.ndarray, mask: np.ndarray, dmax: float, out: torch.Tensor, scale: float | None) -> float:
-    """Write ``depth / scale`` (float16) into ``out [T, h, w]``; ``scale=None`` uses the mean valid depth.
-
-    ``dmax`` is the largest depth the codes can hold (``meta.depth_range[1]``): the float16 clamp is skipped
-    when even that fits.
-    """
+def _normalise(depth: np.ndarray, mask: np.ndarray, scale: float | None) -> float:
+    """Divide ``depth [T, h, w]`` by ``scale`` in place; ``scale=None`` uses the mean valid depth. Returns it."""
     if scale is None:
         count = int(np.count_nonzero(mask))
         scale = max(float(torch.from_numpy(depth).sum()) / count, MIN_SCALE) if count else 1.0  # torch: 3x numpy
-    if dmax > FLOAT16_MAX * scale:  # rare: keep float16 finite
-        np.minimum(depth, FLOAT16_MAX * scale, out=depth)
-    np.multiply(depth, np.float32(1.0 / scale), out=depth)  # numpy in place: one fast pass
-    out.copy_(torch.from_numpy(depth))  # float32 -> float16 in one pass
+    np.multiply(depth, np.float32(1.0 / scale), out=depth)
     return scale
 
 
@@ -159,7 +143,6 @@ def decode_into(sample: dict, positions: list[int], buf: BatchBuffer, b: int, zo
     H, W = int(meta["height"]), int(meta["width"])
     oh, ow = buf.size
     crop = zoom_crop(H, W, oh, ow, zoom)
-    idx = None if is_identity(crop) else nearest_indices(crop)
     n = len(meta["frame_ids"])
     if len(positions) != buf.T or min(positions) < 0 or max(positions) >= n:
         raise ValueError(f"{sample.get('__key__')}: positions {positions} do not fit T={buf.T} / {n} frames")
@@ -170,8 +153,8 @@ def decode_into(sample: dict, positions: list[int], buf: BatchBuffer, b: int, zo
             raise CorruptMember(f"{sample.get('__key__')}: frame {p} RGB is {img.shape[:2]}, meta says {(H, W)}")
         rgb[t] = resample_rgb(img, crop)
     dr = meta["depth_range"]
-    depth = _depth_frames(sample, "depth.png", positions, depth_lut(*dr), H, W, idx, buf.np["mask"][b])
-    scale = _normalise_into(depth, buf.np["mask"][b], float(dr[1]), buf.t["depth"][b], None)
+    _depth_frames(sample, "depth.png", positions, depth_lut(*dr), crop, buf.np["depth"][b], buf.np["mask"][b])
+    scale = _normalise(buf.np["depth"][b], buf.np["mask"][b], None)
     if len(positions) == 1:  # image mode: 4 numbers, cheaper as floats than through numpy
         buf.np["K"][b, 0] = crop_intrinsics_one(meta["K"][positions[0]], crop)
     else:
@@ -179,9 +162,9 @@ def decode_into(sample: dict, positions: list[int], buf: BatchBuffer, b: int, zo
     if buf.priors:
         prior = meta["prior"]
         pr = prior["depth_range"]
-        pdepth = _depth_frames(sample, "prior.png", positions, depth_lut(*pr), H, W, idx,
-                               buf.np["prior_mask"][b])
-        _normalise_into(pdepth, buf.np["prior_mask"][b], float(pr[1]), buf.t["prior_depth"][b], scale)
+        _depth_frames(sample, "prior.png", positions, depth_lut(*pr), crop, buf.np["prior_depth"][b],
+                      buf.np["prior_mask"][b])
+        _normalise(buf.np["prior_depth"][b], buf.np["prior_mask"][b], scale)
         buf.np["prior_nf"][b] = _zoom_nf(np.asarray([prior["nf"][p] for p in positions], np.float64), crop)
     buf.keys[b] = f"{meta['dataset']}/{meta['sequence']}/{clip_start(sample) + positions[0]:06d}"
 
