@@ -89,7 +89,7 @@ def test_intrinsics_from_the_gt_point_map_and_the_batch_contract(bench):
     clip = _clip(bench)
     b = clip.batch
     assert b["rgb"].dtype == torch.uint8 and b["rgb"].shape == (1, FRAMES, 3, *CROP)
-    assert b["depth"].dtype == torch.float16 and b["depth"].shape == (1, FRAMES, *CROP)
+    assert b["depth"].dtype == torch.float32 and b["depth"].shape == (1, FRAMES, *CROP)
     assert b["mask"].dtype == torch.bool and b["K"].dtype == torch.float32 and b["K"].shape == (1, FRAMES, 4)
     assert b["key"] == ["sintel/alley/00000_00008"]
     want = np.stack([stored_K(t) for t in range(FRAMES)])  # [T, 4]

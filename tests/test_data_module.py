@@ -55,7 +55,7 @@ def _dm(root, **kw):
 
 def _check_contract(b, B, T, h, w):
     assert b["rgb"].dtype == torch.uint8 and b["rgb"].shape == (B, T, 3, h, w)
-    assert b["depth"].dtype == torch.float16 and b["depth"].shape == (B, T, h, w)
+    assert b["depth"].dtype == torch.float32 and b["depth"].shape == (B, T, h, w)
     assert b["mask"].dtype == torch.bool and b["mask"].shape == (B, T, h, w)
     assert b["K"].dtype == torch.float32 and b["K"].shape == (B, T, 4)
     assert isinstance(b["key"], list) and len(b["key"]) == B and all(k.startswith("fake/seq_") for k in b["key"])
@@ -157,7 +157,7 @@ def test_priors_are_decoded_with_the_clip_scale(tmp_path):
 
     _rewrite(tmp_path / "s", add_prior)
     b = next(iter(_dm(tmp_path / "s", num_frames=(2, 2)).train_dataloader()))
-    assert b["prior_depth"].dtype == torch.float16 and b["prior_depth"].shape == b["depth"].shape
+    assert b["prior_depth"].dtype == torch.float32 and b["prior_depth"].shape == b["depth"].shape
     assert b["prior_mask"].dtype == torch.bool and torch.equal(b["prior_mask"], b["mask"])
     assert b["prior_nf"].dtype == torch.float32 and b["prior_nf"].shape == (3, 2, 2)
     m = b["mask"]

@@ -73,7 +73,7 @@ def tiny_batch(B: int = 1, T: int = 2, H: int = 16, W: int = 32, seed: int = 0, 
             ms.append(m)
             rgbs.append((torch.stack([d, 1 / d, box.float()]) * 60).clamp(0, 255).to(torch.uint8))
         d, m = torch.stack(ds), torch.stack(ms)
-        out["depth"].append((d / d[m].mean()).half())
+        out["depth"].append((d / d[m].mean()).float())
         out["mask"].append(m)
         out["rgb"].append(torch.stack(rgbs))
         out["K"].append(torch.tensor([[f, f, (W - 1) / 2, (H - 1) / 2]] * T))
@@ -81,7 +81,7 @@ def tiny_batch(B: int = 1, T: int = 2, H: int = 16, W: int = 32, seed: int = 0, 
     batch["K"] = batch["K"].float()
     batch["key"] = [f"test/seq{b}/000000" for b in range(B)]
     if prior:
-        batch["prior_depth"] = (batch["depth"].float() * 1.1).half()
+        batch["prior_depth"] = batch["depth"].float() * 1.1
         batch["prior_mask"] = batch["mask"].clone()
         nfx = (W - 1) / (2 * batch["K"][..., 0] * 1.05)
         nfy = (H - 1) / (2 * batch["K"][..., 1] * 1.05)

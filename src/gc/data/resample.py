@@ -147,40 +147,56 @@ def bilinear_taps(crop: CoverCrop) -> tuple[tuple[np.ndarray, ...], tuple[np.nda
             _axis_taps(crop.out_w, crop.x0, crop.in_w, crop.resized_w))
 
 
+@functools.lru_cache(maxsize=256)  # pure; the result's arrays are shared: read them, never modify them
+def _flat_taps(crop: CoverCrop) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Flat indices ``[out_h, out_w]`` of each output pixel's top-left tap into a ``[out_h, in_w]`` array
+    (``c0``) and its top-right one (``c1``), and of its top-left sample into the ``[in_h, in_w]`` input."""
+    (r0, _, _), (c0, c1, _) = bilinear_taps(crop)
+    rows = np.arange(crop.out_h, dtype=np.intp)[:, None] * crop.in_w  # [h, 1]
+    return rows + c0[None, :], rows + c1[None, :], r0[:, None].astype(np.intp) * crop.in_w + c0[None, :]
+
+
 def resample_depth(depth: np.ndarray, crop: CoverCrop, max_rel_spread: float = MAX_REL_SPREAD,
                    mask: np.ndarray | None = None) -> np.ndarray:
-    """Mask-aware resampling of depth ``[..., H, W]`` (0 = invalid) -> float32 ``[..., out_h, out_w]`` (0 = invalid).
+    """Mask-aware resampling of depth ``[H, W]`` (0 = invalid) -> float32 ``[out_h, out_w]`` (0 = invalid).
 
-    The rule (module docstring): where the contributing samples of the 2x2 footprint are all valid and
+    The rule (module docstring): where the samples of the 2x2 footprint are all valid and
     ``max / min - 1 <= max_rel_spread``, plain bilinear; otherwise the bilinear weights of the samples that
     are invalid or differ from the nearest sample by more than ``max_rel_spread`` (relative to it) are
     dropped and the rest renormalised; 0 where the nearest sample is invalid. So a smooth surface is
     interpolated, an edge stays a step (every output depth lies within ``max_rel_spread`` of its nearest
-    input sample), and an invalid pixel never contributes. ``mask`` (same shape as ``depth``, bool) marks
-    valid samples when given; otherwise valid means finite and > 0.
+    input sample), and an invalid pixel never contributes. ``mask`` (bool ``[H, W]``) marks valid samples
+    when given; otherwise valid means finite and > 0.
     """
-    if depth.shape[-2:] != (crop.in_h, crop.in_w):
-        raise ValueError(f"resample_depth: depth is {depth.shape[-2:]}, crop expects {(crop.in_h, crop.in_w)}")
-    valid = np.isfinite(depth) & (depth > 0)
+    if depth.shape != (crop.in_h, crop.in_w):
+        raise ValueError(f"resample_depth: depth is {depth.shape}, crop expects {(crop.in_h, crop.in_w)}")
+    valid = depth > 0  # NaN compares False
     if mask is not None:
         valid &= mask.astype(bool, copy=False)
-    z = np.where(valid, depth, 0.0).astype(np.float32, copy=False)  # [..., H, W], 0 = invalid
+    valid &= depth < np.inf
+    z = np.where(valid, depth, np.float32(0.0)).astype(np.float32, copy=False)  # [H, W], 0 = invalid
     if is_identity(crop):
         return z
+    H, W = z.shape
+    pad = np.empty((H + 1, W + 1), np.float32)  # the last row / column repeated: every sample has a 2x2 quad
+    pad[:H, :W] = z
+    pad[H, :W] = z[-1]
+    pad[:, W] = pad[:, W - 1]
+    lo = np.minimum(np.minimum(pad[:-1, :-1], pad[:-1, 1:]), np.minimum(pad[1:, :-1], pad[1:, 1:]))  # [H, W]
+    hi = np.maximum(np.maximum(pad[:-1, :-1], pad[:-1, 1:]), np.maximum(pad[1:, :-1], pad[1:, 1:]))  # [H, W]
+    hi -= lo  # the quad's spread
+    lo *= np.float32(max_rel_spread)
+    rough = (hi > lo) | ((lo == 0) & (hi > 0))  # [H, W]: a quad with an edge, or valid next to invalid
     (r0, r1, wy), (c0, c1, wx) = bilinear_taps(crop)
-    wy = wy.astype(np.float32)[:, None]  # [h, 1]
-    wx = wx.astype(np.float32)  # [w]
-    top, bottom = z.take(r0, axis=-2), z.take(r1, axis=-2)  # [..., h, W] each
-    rows = top + wy * (bottom - top)  # [..., h, W] bilinear along y
-    out = rows.take(c0, axis=-1)
-    out += wx * (rows.take(c1, axis=-1) - out)  # [..., h, w] plain bilinear
-    lo_rows, hi_rows = np.minimum(top, bottom), np.maximum(top, bottom)  # [..., h, W]
-    lo = np.minimum(lo_rows.take(c0, axis=-1), lo_rows.take(c1, axis=-1))  # [..., h, w] min of the 2x2
-    hi = np.maximum(hi_rows.take(c0, axis=-1), hi_rows.take(c1, axis=-1))  # [..., h, w] max of the 2x2
-    smooth = (lo > 0) & (hi - lo <= np.float32(max_rel_spread) * lo)  # [..., h, w]
-    edge = np.nonzero(~smooth)
+    tap0, tap1, quad = _flat_taps(crop)
+    top = z.take(r0, axis=0)  # [h, W]
+    rows = top + wy.astype(np.float32)[:, None] * (z.take(r1, axis=0) - top)  # [h, W] bilinear along y
+    flat = rows.reshape(-1)
+    out = flat.take(tap0)  # [h, w]
+    out += wx.astype(np.float32) * (flat.take(tap1) - out)  # [h, w] plain bilinear (0 inside invalid areas)
+    edge = np.nonzero(rough.reshape(-1).take(quad))
     if edge[0].size:
-        out[edge] = _edge_values(z, edge, (r0, r1, wy[:, 0]), (c0, c1, wx), crop, max_rel_spread)
+        out[edge] = _edge_values(z, edge, (r0, r1, wy), (c0, c1, wx), crop, max_rel_spread)
     return out
 
 
@@ -188,15 +204,15 @@ def _edge_values(z: np.ndarray, edge: tuple[np.ndarray, ...], ytaps, xtaps, crop
                  max_rel_spread: float) -> np.ndarray:
     """Depth at the output pixels ``edge`` (an ``np.nonzero`` tuple) from the samples of the nearest sample's
     surface: valid and within ``max_rel_spread`` of it, bilinear weights renormalised; 0 where it is invalid."""
-    lead, i, j = edge[:-2], edge[-2], edge[-1]
+    i, j = edge
     nr, nc = nearest_indices(crop)
-    zn = z[(*lead, nr[i], nc[j])]  # [n] nearest sample
+    zn = z[nr[i], nc[j]]  # [n] nearest sample
     tol = np.float32(max_rel_spread) * zn
     acc = np.zeros(i.shape, np.float64)
     wsum = np.zeros(i.shape, np.float64)
     for rows, w_row in ((ytaps[0], 1.0 - ytaps[2]), (ytaps[1], ytaps[2])):
         for cols, w_col in ((xtaps[0], 1.0 - xtaps[2]), (xtaps[1], xtaps[2])):
-            zk = z[(*lead, rows[i], cols[j])]  # [n]
+            zk = z[rows[i], cols[j]]  # [n]
             w = w_row[i] * w_col[j] * ((zk > 0) & (np.abs(zk - zn) <= tol))
             acc += w * zk
             wsum += w

@@ -12,7 +12,7 @@ Training, per DataLoader worker (``rank`` and ``world_size`` are captured in the
    window per clip (clips shorter than ``T`` wait in a small buffer for a smaller ``T``); image mode draws
    ``frames_per_clip`` single frames per clip and shuffles them. Only the chosen frames are decoded.
 
-Batches leave the workers as uint8 / float16 / bool / float32 tensors (see :mod:`gcrafter.data.targets`).
+Batches leave the workers as uint8 / bool / float32 tensors (see :mod:`gcrafter.data.targets`).
 A sample that fails to decode is skipped with a logged warning and counted in :data:`SKIPPED` (one counter
 per process); every batch carries ``data_skipped = (worker id, that worker's count)`` so that the training
 task can log the sum over workers (``train/data_skipped``).

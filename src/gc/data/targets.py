@@ -3,14 +3,16 @@
 The batch contract shared by every DataModule and every stage (``B`` clips of ``T`` frames)::
 
     rgb    uint8   [B, T, 3, H, W]
-    depth  float16 [B, T, H, W]    planar z, one shared scale per clip (mean valid z = 1), 0 = invalid
+    depth  float32 [B, T, H, W]    planar z, one shared scale per clip (mean valid z = 1), 0 = invalid
     mask   bool    [B, T, H, W]    valid pixels
     K      float32 [B, T, 4]       (fx, fy, cx, cy) in pixels of these frames
     key    list[str]               "<dataset>/<sequence>/<start>"
-    optional priors (UNet stages): prior_depth float16 [B, T, H, W], prior_mask bool [B, T, H, W],
+    optional priors (UNet stages): prior_depth float32 [B, T, H, W], prior_mask bool [B, T, H, W],
                                     prior_nf float32 [B, T, 2]
 
-Workers ship only uint8 / float16 / bool; :func:`make_targets` turns a batch into float targets.
+Workers ship uint8 / bool / float32 (depth stays float32: at 320x640 a float16 step, about 1e-3 relative,
+is as large as the depth change between neighbouring pixels of a slanted surface, so it would bend the
+target normals); :func:`make_targets` turns a batch into float targets.
 """
 
 from __future__ import annotations

@@ -10,7 +10,7 @@ see :mod:`gcrafter.eval.gt`) becomes one :class:`BenchClip`:
   filter when shrinking (bilinear otherwise), depth, mask and GT points with the nearest input pixel, ``K``
   exactly;
 - ``batch`` in the contract of :mod:`gcrafter.data.targets` (``B = 1``): ``rgb`` uint8 ``[1, T, 3, h, w]``,
-  ``depth`` float16 ``[1, T, h, w]`` divided by the clip's mean valid z (0 = invalid), ``mask`` bool
+  ``depth`` float32 ``[1, T, h, w]`` divided by the clip's mean valid z (0 = invalid), ``mask`` bool
   ``[1, T, h, w]``, ``K`` float32 ``[1, T, 4]``, ``key = ["<NAME>/<seq>/<st>_<ed>"]``;
 - ``gt``: the resized GT (:class:`gcrafter.eval.GTClip`, metres as stored) the protocol scores against.
 """
@@ -144,12 +144,12 @@ def load_clip(gt_dir: str | Path, entry: ClipEntry, name: str, frames: int, size
     valid = gt.valid_mask[:, rows[:, None], cols[None, :]] & torch.isfinite(points).all(-1) & (z > 0)  # [T, h, w]
     if not bool(valid.any()):
         raise ValueError(f"{gt_dir / entry.data}: no valid ground-truth pixel in the first {T} frames")
-    depth = torch.where(valid, z / clip_scale(z, valid), torch.zeros_like(z)).half()  # [T, h, w], mean valid z = 1
+    depth = torch.where(valid, z / clip_scale(z, valid), torch.zeros_like(z)).float()  # [T, h, w], mean valid z = 1
     rgb_out = np.stack([resample_rgb(frame, crop) for frame in rgb])  # [T, h, w, 3]
     key = f"{name}/{entry.video.removesuffix('.mp4').removesuffix('_rgb')}"
     batch = {
         "rgb": torch.from_numpy(rgb_out).permute(0, 3, 1, 2).contiguous()[None],  # [1, T, 3, h, w] uint8
-        "depth": depth[None],  # [1, T, h, w] float16
+        "depth": depth[None],  # [1, T, h, w] float32
         "mask": valid[None],  # [1, T, h, w] bool
         "K": K_out[None],  # [1, T, 4] float32
         "key": [key],
