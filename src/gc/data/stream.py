@@ -6,11 +6,14 @@ Training, per DataLoader worker (``rank`` and ``world_size`` are captured in the
    otherwise the split falls back to a coarser level and logs it), and resampled with
    ``wds.ResampledShards(deterministic=True)`` seeded by ``(seed, rank, worker, epoch)``;
 2. tars are expanded into raw samples (bytes) by :func:`gcrafter.data.tario.tar_samples` (webdataset's
-   ``url_opener`` and ``group_by_keys`` around a fast header parser), the datasets are mixed by weight, and
-   ``wds.shuffle`` shuffles the still-encoded samples;
-3. samples are batched: clip mode draws one ``T`` per batch from ``num_frames`` and a random ``T``-frame
-   window per clip (clips shorter than ``T`` wait in a small buffer for a smaller ``T``); image mode draws
-   ``frames_per_clip`` single frames per clip and shuffles them. Only the chosen frames are decoded.
+   ``url_opener`` and ``group_by_keys`` around a fast header parser);
+3. the weights are shares of training frames: every frame (image mode) or clip (clip mode, where all
+   clips of a batch have the same ``T``) first draws its dataset with probability ``weight / sum``, then a
+   random entry of that dataset's buffer of still-encoded samples (its weight's share of
+   ``shuffle_buffer``, at least one sample). Clip mode draws one ``T`` per batch from ``num_frames`` and a
+   random ``T``-frame window per clip (clips shorter than ``T`` wait in the buffer for a smaller ``T``);
+   image mode fills the buffer with ``frames_per_clip`` frames of each sample (all of a shorter one).
+   Only the chosen frames are decoded.
 
 Batches leave the workers as uint8 / bool / float32 tensors (see :mod:`gcrafter.data.targets`).
 A sample that fails to decode is skipped with a logged warning and counted in :data:`SKIPPED` (one counter
@@ -21,6 +24,7 @@ task can log the sum over workers (``train/data_skipped``).
 from __future__ import annotations
 
 import logging
+import math
 import random
 from collections import Counter
 from dataclasses import dataclass
@@ -37,6 +41,7 @@ log = logging.getLogger(__name__)
 
 MAX_CONSECUTIVE_FAILURES = 1000  # broken samples in a row before a stream gives up (a systematic problem)
 MAX_EMPTY_SHARDS = 200  # shards in a row without a readable sample before a stream gives up
+MAX_REDRAWS = 1000  # clip mode: dataset draws in a row without a clip of T frames before a stream gives up
 
 
 class SkipCounter:
@@ -81,19 +86,6 @@ def split_urls(urls: tuple[str, ...], rank: int, world_size: int, worker: int, n
     log.warning("%s: %d shards < %d ranks: ranks resample the same shards (independent seeds)", name, len(urls),
                 world_size)
     return urls
-
-
-def _mix(streams: list, weights: list[float], rng: random.Random):
-    """Weighted random interleaving of infinite sample streams (``wds.RandomMix`` with a seeded RNG)."""
-    total = float(sum(weights))
-    cum, acc = [], 0.0
-    for w in weights:
-        acc += w / total
-        cum.append(acc)
-    while True:
-        r = rng.random()
-        i = next((j for j, c in enumerate(cum) if r < c), len(cum) - 1)
-        yield next(streams[i])
 
 
 class _Guard:
@@ -243,6 +235,9 @@ class TrainStream(IterableDataset):
         self.batch_size, self.frames_per_clip = int(batch_size), max(1, int(frames_per_clip))
         self.out_size, self.zoom_range, self.shuffle_buffer = out_size, (z0, z1), max(1, int(shuffle_buffer))
         self.seed, self.rank, self.world_size, self.priors = int(seed), int(rank), int(world_size), priors
+        self._weights = [float(src.weight) for src in self.sources]
+        if not all(w > 0 and math.isfinite(w) for w in self._weights):
+            raise ValueError(f"dataset weights must be positive, got {[(s.name, s.weight) for s in self.sources]}")
         self.epoch = 0  # advanced by the loader in the main process (non-persistent workers)
         self._iters = 0  # advanced in the worker's copy (persistent workers)
 
@@ -265,16 +260,23 @@ class TrainStream(IterableDataset):
         rng = random.Random(wds.utils.make_seed(*base))
         streams = [self._source(s, worker, num_workers, wds.utils.make_seed(*base, i))
                    for i, s in enumerate(self.sources)]
-        samples = _mix(streams, [s.weight for s in self.sources], random.Random(rng.random()))
-        samples = wds.shuffle(self.shuffle_buffer, initial=self.shuffle_buffer, rng=random.Random(rng.random()))(
-            samples
-        )
         if self.priors == "require":
-            samples = self._with_priors(samples)
+            streams = [self._with_priors(s) for s in streams]
         filler = _Filler(self.out_size, self.priors)
         if self.mode == "clip":
-            return self._clip_batches(samples, filler, rng)
-        return self._image_batches(samples, filler, rng)
+            return self._clip_batches(streams, filler, rng)
+        return self._image_batches(streams, filler, rng)
+
+    def _pick(self, rng: random.Random) -> int:
+        """The dataset of the next frame (image mode) or clip (clip mode): index ``i`` with probability
+        ``weight_i / sum(weights)``, so the weights are shares of the training frames."""
+        return rng.choices(range(len(self.sources)), self._weights)[0]
+
+    def _pool_size(self, i: int, per_sample: int) -> int:
+        """Buffer of dataset ``i`` (samples in clip mode, frames in image mode): its weight's share of
+        ``shuffle_buffer`` samples, at least one sample."""
+        share = self.shuffle_buffer * self._weights[i] / sum(self._weights)
+        return max(per_sample, math.ceil(share * per_sample))
 
     @staticmethod
     def _with_priors(samples):
@@ -289,28 +291,48 @@ class TrainStream(IterableDataset):
         z0, z1 = self.zoom_range
         return z0 if z0 == z1 else rng.uniform(z0, z1)
 
-    def _clip_batches(self, samples, filler: _Filler, rng: random.Random):
-        pending: list[tuple[dict, int]] = []  # clips too short for recent T, waiting for a smaller one
-        cap = max(self.batch_size, 4)
+    def _clip_batches(self, streams: list, filler: _Filler, rng: random.Random):
+        """Batches of ``T``-frame windows; each clip's dataset is drawn by weight (:meth:`_pick`), then a random
+        clip of at least ``T`` frames from that dataset's buffer."""
+        pools: list[list[tuple[dict, int]]] = [[] for _ in streams]  # per dataset: (raw sample, frames)
+        sizes = [self._pool_size(i, 1) for i in range(len(streams))]
+        cap = max(self.batch_size, 4)  # clips kept beyond the buffer while waiting for a smaller T
 
-        def job(T: int, priors: bool | None = None) -> _Job:
-            for j in range(len(pending) - 1, -1, -1):
-                sample, n = pending[j]
-                if n >= T and (not priors or has_priors(sample, list(range(n)))):
-                    pending.pop(j)
-                    return self._window(sample, n, T, rng)
+        def usable(entry: tuple[dict, int], T: int, priors: bool | None) -> bool:
+            return entry[1] >= T and (not priors or has_priors(entry[0], list(range(entry[1]))))
+
+        def pull(i: int) -> None:
             while True:
-                sample = next(samples)
+                sample = next(streams[i])
                 n = _frame_count(sample)
                 if n is None:
                     continue
-                if n >= T and (not priors or has_priors(sample, list(range(n)))):
-                    return self._window(sample, n, T, rng)
-                pending.append((sample, n))
-                if len(pending) > cap:
-                    old, _ = pending.pop(0)
-                    SKIPPED.add("too_short", _where(old),
-                                f"clip shorter than every recent T (num_frames={list(self.num_frames)})")
+                if n < self.num_frames[0]:
+                    SKIPPED.add("too_short", _where(sample), f"{n} frames < num_frames[0]={self.num_frames[0]}")
+                    continue
+                pools[i].append((sample, n))
+                return
+
+        def job(T: int, priors: bool | None = None) -> _Job:
+            for _ in range(MAX_REDRAWS):
+                i = self._pick(rng)
+                pool = pools[i]
+                while len(pool) < sizes[i]:
+                    pull(i)
+                for _ in range(cap + 1):
+                    fits = [k for k, e in enumerate(pool) if usable(e, T, priors)]
+                    if fits:
+                        sample, n = pool.pop(fits[rng.randrange(len(fits))])
+                        return self._window(sample, n, T, rng)
+                    pull(i)
+                    if len(pool) > sizes[i] + cap:
+                        old, _ = pool.pop(0)
+                        SKIPPED.add("too_short", _where(old),
+                                    f"clip shorter than every recent T (num_frames={list(self.num_frames)})")
+                # this dataset has no clip of T frames among its recent ones: draw the dataset again
+            raise RuntimeError(f"no dataset of {[s.name for s in self.sources]} supplied a clip of {T} frames"
+                               f"{' with priors' if priors else ''} in {MAX_REDRAWS} draws; lower num_frames "
+                               f"(now {list(self.num_frames)}) or rebuild with a longer --clip-len")
 
         while True:
             T = rng.randint(*self.num_frames)
@@ -321,14 +343,20 @@ class TrainStream(IterableDataset):
         start = rng.randint(0, n - T)
         return _Job(sample, list(range(start, start + T)), self._zoom(rng))
 
-    def _image_batches(self, samples, filler: _Filler, rng: random.Random):
-        refs: list[tuple[dict, int]] = []  # (raw sample, frame position), shuffled by random picking
-        size = max(self.batch_size, 2 * self.frames_per_clip, self.shuffle_buffer)
+    def _image_batches(self, streams: list, filler: _Filler, rng: random.Random):
+        """Batches of single frames; each frame's dataset is drawn by weight (:meth:`_pick`), then a random
+        frame from that dataset's buffer, which each sample fills with ``frames_per_clip`` of its frames
+        (all of them when it has fewer): a dataset stored one frame per sample is drawn as often as one
+        stored as long clips."""
+        pools: list[list[tuple[dict, int]]] = [[] for _ in streams]  # per dataset: (raw sample, frame position)
+        sizes = [self._pool_size(i, self.frames_per_clip) for i in range(len(streams))]
 
         def job(priors: bool | None = None) -> _Job:
             while True:
-                while len(refs) < size:
-                    sample = next(samples)
+                i = self._pick(rng)
+                refs = pools[i]
+                while len(refs) < sizes[i]:
+                    sample = next(streams[i])
                     n = _frame_count(sample)
                     if n is not None:
                         refs.extend((sample, p) for p in rng.sample(range(n), min(self.frames_per_clip, n)))
