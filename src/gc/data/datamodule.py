@@ -29,14 +29,20 @@ log = logging.getLogger(__name__)
 
 
 class _EpochLoader(wds.WebLoader):
-    """``wds.WebLoader`` that advances the stream's epoch (its seeds) each time an epoch starts."""
+    """``wds.WebLoader`` that tells the stream where training stands each time an epoch starts: the epoch
+    (its seeds) and the batches of it already trained on (a resumed run), from ``position()``; without it
+    the epoch counts the passes from 0."""
 
-    def __init__(self, dataset: TrainStream, **kw) -> None:
+    def __init__(self, dataset: TrainStream, position=None, **kw) -> None:
         super().__init__(dataset, **kw)
         self.stream = dataset
+        self.position = position
+        self.passes = 0
 
     def __iter__(self):
-        self.stream.epoch += 1
+        epoch, done = self.position() if self.position is not None else (self.passes, 0)
+        self.passes += 1
+        self.stream.epoch, self.stream.skip_batches, self.stream._iters = int(epoch), int(done), 0
         return super().__iter__()
 
 
@@ -214,11 +220,25 @@ class ShardDataModule(L.LightningDataModule):
             shuffle_buffer=self.shuffle_buffer, seed=self.seed, rank=rank, world_size=world, priors=self.priors,
         )
 
+    def _training_position(self) -> tuple[int, int]:
+        """``(epoch, batches of it already trained on)`` from the attached trainer (restored on resume):
+        ``global_step x accumulate_grad_batches`` batches in all, ``epoch_batches`` (or the trainer's limit)
+        per epoch. ``(passes so far, 0)`` without a trainer."""
+        trainer = getattr(self, "trainer", None)
+        if trainer is None:
+            self._passes = getattr(self, "_passes", -1) + 1
+            return self._passes, 0
+        per_epoch = trainer.num_training_batches
+        per_epoch = self.epoch_batches if not per_epoch or per_epoch == float("inf") else int(per_epoch)
+        batches = int(trainer.global_step) * int(getattr(trainer, "accumulate_grad_batches", 1) or 1)
+        epoch = int(trainer.current_epoch)
+        return epoch, max(0, min(batches - epoch * per_epoch, per_epoch))
+
     def train_dataloader(self):
         workers = self.num_workers
         extra = {"persistent_workers": self.persistent_workers, "prefetch_factor": self.prefetch_factor} if workers else {}
-        loader = _EpochLoader(self.train_stream(), batch_size=None, num_workers=workers, pin_memory=self.pin_memory,
-                              collate_fn=_as_is, **extra)
+        loader = _EpochLoader(self.train_stream(), self._training_position, batch_size=None, num_workers=workers,
+                              pin_memory=self.pin_memory, collate_fn=_as_is, **extra)
         return loader.with_epoch(self.epoch_batches).with_length(self.epoch_batches, silent=True)
 
     def val_stream(self) -> ValStream:

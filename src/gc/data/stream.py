@@ -4,7 +4,8 @@ Training, per DataLoader worker (``rank`` and ``world_size`` are captured in the
 
 1. each dataset's shard list is split by rank, then by worker (disjoint shards whenever there are enough;
    otherwise the split falls back to a coarser level and logs it), and resampled with
-   ``wds.ResampledShards(deterministic=True)`` seeded by ``(seed, rank, worker, epoch)``;
+   ``wds.ResampledShards(deterministic=True)`` seeded by ``(seed, rank, worker, epoch)`` (as is every other
+   draw of the stream; a resumed run skips the batches already trained on, see :meth:`TrainStream.__iter__`);
 2. tars are expanded into raw samples (bytes) by :func:`gcrafter.data.tario.tar_samples` (webdataset's
    ``url_opener`` and ``group_by_keys`` around a fast header parser);
 3. the weights are shares of training frames: every frame (image mode) or clip (clip mode, where all
@@ -238,8 +239,9 @@ class TrainStream(IterableDataset):
         self._weights = [float(src.weight) for src in self.sources]
         if not all(w > 0 and math.isfinite(w) for w in self._weights):
             raise ValueError(f"dataset weights must be positive, got {[(s.name, s.weight) for s in self.sources]}")
-        self.epoch = 0  # advanced by the loader in the main process (non-persistent workers)
-        self._iters = 0  # advanced in the worker's copy (persistent workers)
+        self.epoch = 0  # the epoch of this copy's first pass (set by the loader in the main process)
+        self.skip_batches = 0  # batches of that epoch already trained on (a resumed run), skipped undecoded
+        self._iters = 0  # passes made by this copy (a persistent worker's copy makes one per epoch)
 
     def _worker(self) -> tuple[int, int]:
         info = get_worker_info()
@@ -253,10 +255,23 @@ class TrainStream(IterableDataset):
         pipe = wds.DataPipeline(shards, guard.urls, _read_tars, guard.samples)
         return iter(pipe)
 
+    def position(self, worker: int, num_workers: int) -> tuple[int, int]:
+        """``(epoch, batches to skip)`` of this copy's next pass for ``worker`` of ``num_workers``: the
+        DataLoader takes batches from its workers in turn, so worker ``w`` made every ``num_workers``-th of
+        the ``skip_batches`` already trained on, from the ``w``-th."""
+        if self._iters:
+            return self.epoch + self._iters, 0
+        return self.epoch, len(range(worker, self.skip_batches, num_workers))
+
     def __iter__(self):
+        """One pass: batches drawn from a stream seeded by ``(seed, rank, worker, epoch)``, so ranks and workers
+        draw different streams, and a run resumed in the middle of an epoch draws what the uninterrupted run
+        would have drawn (the batches already trained on are drawn again without decoding and dropped; a
+        sample that failed to decode among them may shift the stream)."""
         worker, num_workers = self._worker()
+        epoch, skip = self.position(worker, num_workers)
         self._iters += 1
-        base = [self.seed, self.rank, worker, self.epoch, self._iters]
+        base = [self.seed, self.rank, worker, epoch]
         rng = random.Random(wds.utils.make_seed(*base))
         streams = [self._source(s, worker, num_workers, wds.utils.make_seed(*base, i))
                    for i, s in enumerate(self.sources)]
@@ -264,8 +279,8 @@ class TrainStream(IterableDataset):
             streams = [self._with_priors(s) for s in streams]
         filler = _Filler(self.out_size, self.priors)
         if self.mode == "clip":
-            return self._clip_batches(streams, filler, rng)
-        return self._image_batches(streams, filler, rng)
+            return self._clip_batches(streams, filler, rng, skip)
+        return self._image_batches(streams, filler, rng, skip)
 
     def _pick(self, rng: random.Random) -> int:
         """The dataset of the next frame (image mode) or clip (clip mode): index ``i`` with probability
@@ -291,7 +306,7 @@ class TrainStream(IterableDataset):
         z0, z1 = self.zoom_range
         return z0 if z0 == z1 else rng.uniform(z0, z1)
 
-    def _clip_batches(self, streams: list, filler: _Filler, rng: random.Random):
+    def _clip_batches(self, streams: list, filler: _Filler, rng: random.Random, skip: int = 0):
         """Batches of ``T``-frame windows; each clip's dataset is drawn by weight (:meth:`_pick`), then a random
         clip of at least ``T`` frames from that dataset's buffer."""
         pools: list[list[tuple[dict, int]]] = [[] for _ in streams]  # per dataset: (raw sample, frames)
@@ -337,13 +352,16 @@ class TrainStream(IterableDataset):
         while True:
             T = rng.randint(*self.num_frames)
             jobs = [job(T) for _ in range(self.batch_size)]
+            if skip:
+                skip -= 1
+                continue
             yield filler.fill(jobs, lambda priors, T=T: job(T, priors), T)
 
     def _window(self, sample: dict, n: int, T: int, rng: random.Random) -> _Job:
         start = rng.randint(0, n - T)
         return _Job(sample, list(range(start, start + T)), self._zoom(rng))
 
-    def _image_batches(self, streams: list, filler: _Filler, rng: random.Random):
+    def _image_batches(self, streams: list, filler: _Filler, rng: random.Random, skip: int = 0):
         """Batches of single frames; each frame's dataset is drawn by weight (:meth:`_pick`), then a random
         frame from that dataset's buffer, which each sample fills with ``frames_per_clip`` of its frames
         (all of them when it has fewer): a dataset stored one frame per sample is drawn as often as one
@@ -368,6 +386,9 @@ class TrainStream(IterableDataset):
 
         while True:
             jobs = [job() for _ in range(self.batch_size)]
+            if skip:
+                skip -= 1
+                continue
             yield filler.fill(jobs, job, 1)
 
 
