@@ -16,6 +16,8 @@ import re
 import cv2
 import numpy as np
 
+from gcrafter.media.integrity import check_image_bytes
+
 __all__ = [
     "JPEG_QUALITY",
     "MAX_CODE",
@@ -134,8 +136,19 @@ def encode_depth_png(codes: np.ndarray) -> bytes:
     return buf.tobytes()
 
 
+def _complete(data: bytes, what: str) -> None:
+    """:class:`CorruptMember` when ``data`` is not a complete image (a JPEG without its end marker, a PNG chunk
+    failing its CRC): libjpeg and libpng would decode such bytes partly, grey rows and all, with a warning
+    on stderr only (:func:`gcrafter.media.integrity.check_image_bytes`)."""
+    reason = check_image_bytes(data)
+    if reason is not None:
+        raise CorruptMember(f"{what} ({len(data)} bytes) is not complete: {reason}")
+
+
 def decode_depth_png(data: bytes) -> np.ndarray:
-    """16-bit PNG bytes -> uint16 ``[H, W]``; :class:`CorruptMember` for undecodable or non-16-bit data."""
+    """16-bit PNG bytes -> uint16 ``[H, W]``; :class:`CorruptMember` for incomplete, undecodable or
+    non-16-bit data."""
+    _complete(data, "depth PNG")
     arr = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_UNCHANGED) if len(data) else None
     if arr is None:
         raise CorruptMember(f"undecodable depth PNG ({len(data)} bytes)")
@@ -155,7 +168,8 @@ def encode_rgb_jpeg(rgb: np.ndarray, quality: int = JPEG_QUALITY) -> bytes:
 
 
 def decode_rgb_jpeg(data: bytes) -> np.ndarray:
-    """JPEG bytes -> uint8 RGB ``[H, W, 3]``; :class:`CorruptMember` if undecodable."""
+    """JPEG bytes -> uint8 RGB ``[H, W, 3]``; :class:`CorruptMember` if incomplete or undecodable."""
+    _complete(data, "RGB JPEG")
     arr = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR_RGB) if len(data) else None
     if arr is None or arr.ndim != 3:
         raise CorruptMember(f"undecodable RGB JPEG ({len(data)} bytes)")
