@@ -2,13 +2,13 @@
 
 Builds small shards for five sources through the real builder (:func:`data_prep.build.build`): three video
 datasets (long clips; 7-frame clips with a 6-frame last one; clips cut at 6 frames) and two image datasets
-(one frame per sample), then draws a few thousand frames through ``ShardDataModule``'s training stream in
+(one frame per sample), then draws 12000 frames per mode through ``ShardDataModule``'s training stream in
 image mode (``frames_per_clip`` 4) and clip mode (``num_frames`` [2, 6]), and prints the realised share of
 frames per dataset against its configured weight (clip mode leaves out image datasets, so its weights are
 renormalised over the video ones). The JSON line's ``max_share_rel_error`` is the largest
 ``|realised - configured| / configured`` over both modes.
 
-    python benchmarks/data_mixture.py [--frames 4000]
+    python benchmarks/data_mixture.py [--frames 12000]
 """
 
 from __future__ import annotations
@@ -106,7 +106,7 @@ def run(frames: int, seed: int) -> dict:
 
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--frames", type=int, default=4000)
+    ap.add_argument("--frames", type=int, default=12000)
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
     result = run(args.frames, args.seed)

@@ -9,7 +9,7 @@ import numpy as np
 from data_prep.build import BuildOptions, build
 from data_prep.readers.base import CorruptFrame, RawFrame, Reader, SequenceRef
 
-__all__ = ["FakeReader", "build_fake", "fake_clip_shards", "fake_depth", "fake_K"]
+__all__ = ["FakeReader", "assert_mask_aware_resample", "build_fake", "fake_clip_shards", "fake_depth", "fake_K"]
 
 
 def fake_K(height: int, width: int) -> np.ndarray:
@@ -93,3 +93,30 @@ def fake_clip_shards(tmp: Path, n_seq: int) -> Path:
 
 
 CorruptFrame = CorruptFrame  # re-exported for tests
+
+
+def assert_mask_aware_resample(out: np.ndarray, z: np.ndarray, valid: np.ndarray, crop, rtol: float = 3e-4,
+                               atol: float = 0.0, max_rel_spread: float = 0.05) -> None:
+    """``out [h, w]`` (0 = invalid) is ``z [H, W]`` (valid where ``valid``) resampled by ``crop`` with the
+    mask-aware rule, computed here from scratch: valid exactly where the input pixel nearest to the output
+    centre is; bilinear at the centre's input position where its 2x2 samples are valid and within
+    ``max_rel_spread`` of each other; within ``max_rel_spread`` of the nearest sample elsewhere."""
+    H, W = z.shape
+    z = np.where(valid, z, 0.0).astype(np.float64)
+    y = (np.arange(crop.out_h) + crop.y0 + 0.5) * H / crop.resized_h - 0.5  # [h] input row of each centre
+    x = (np.arange(crop.out_w) + crop.x0 + 0.5) * W / crop.resized_w - 0.5  # [w]
+    near = z[np.ix_(np.clip(np.floor(y + 0.5 + 1e-9), 0, H - 1).astype(int),
+                    np.clip(np.floor(x + 0.5 + 1e-9), 0, W - 1).astype(int))]  # [h, w]
+    y, x = np.clip(y, 0, H - 1), np.clip(x, 0, W - 1)
+    r0, c0 = np.floor(y).astype(int), np.floor(x).astype(int)
+    wy, wx = (y - r0)[:, None], (x - c0)[None, :]
+    r1, c1 = np.where(wy[:, 0] > 0, np.minimum(r0 + 1, H - 1), r0), np.where(wx[0] > 0, np.minimum(c0 + 1, W - 1), c0)
+    quad = np.stack([z[np.ix_(r, c)] for r in (r0, r1) for c in (c0, c1)])  # [4, h, w]
+    bilinear = (1 - wy) * ((1 - wx) * quad[0] + wx * quad[1]) + wy * ((1 - wx) * quad[2] + wx * quad[3])
+    lo, hi = quad.min(0), quad.max(0)
+    smooth = (lo > 0) & (hi - lo <= max_rel_spread * lo)
+    np.testing.assert_array_equal(out > 0, near > 0, err_msg="validity is not the nearest sample's")
+    np.testing.assert_allclose(out[smooth], bilinear[smooth], rtol=rtol, atol=atol, err_msg="smooth: not bilinear")
+    edge = ~smooth & (near > 0)
+    assert np.all(np.abs(out[edge] - near[edge]) <= max_rel_spread * near[edge] * (1 + rtol) + atol), \
+        "an edge pixel is not on its nearest sample's surface"

@@ -15,7 +15,14 @@ from data_prep.build import BuildOptions, build
 from data_prep.readers.base import CorruptFrame
 from data_prep.shards.codec import decode_depth, decode_depth_png
 from gcrafter.geometry import cover_crop_params
-from tests.data_fixtures import FakeReader, build_fake, fake_depth, fake_K, make_root
+from tests.data_fixtures import (
+    FakeReader,
+    assert_mask_aware_resample,
+    build_fake,
+    fake_depth,
+    fake_K,
+    make_root,
+)
 
 
 def _samples(folder, split="train"):
@@ -53,7 +60,7 @@ def test_image_dataset_one_frame_per_sample(tmp_path):
     assert all(json.loads(s["meta.json"])["video"] is False for s in samples)
 
 
-def test_cover_resize_intrinsics_and_nearest_depth(tmp_path):
+def test_cover_resize_intrinsics_and_mask_aware_depth(tmp_path):
     H, W, oh, ow = 30, 50, 16, 32
     build_fake(tmp_path, n_seq=1, n_frames=2, height=H, width=W)
     s = _samples(tmp_path / "shards" / "fake")[0]
@@ -61,19 +68,12 @@ def test_cover_resize_intrinsics_and_nearest_depth(tmp_path):
     crop = cover_crop_params(H, W, oh, ow)
     K = crop.apply_to_intrinsics(torch.tensor(fake_K(H, W)))
     np.testing.assert_allclose(meta["K"][1], K.numpy(), rtol=1e-12)
-    # every stored pixel holds the depth of the input pixel nearest to its centre, or is invalid
+    # every stored pixel holds the mask-aware resample of the input depth (valid where its nearest input is)
     z = decode_depth(decode_depth_png(s["001.depth.png"]), *meta["depth_range"])
     src = fake_depth(0, 1, H, W)
     reader = FakeReader(make_root(tmp_path), n_seq=1, n_frames=2, height=H, width=W)
     mask_src = reader.load_frame(reader.sequences()[0], 1).mask
-    for i in range(oh):
-        for j in range(ow):
-            y = min(int(np.floor((i + crop.y0 + 0.5) / crop.scale_y)), H - 1)
-            x = min(int(np.floor((j + crop.x0 + 0.5) / crop.scale_x)), W - 1)
-            if mask_src[y, x]:
-                assert z[i, j] == pytest.approx(src[y, x], rel=2e-4)
-            else:
-                assert z[i, j] == 0
+    assert_mask_aware_resample(z, src, mask_src, crop, rtol=2e-4)
     # the ray through each stored pixel is the ray through its mapped input position (exact K)
     u = np.arange(ow)
     x_in = (u + crop.x0 + 0.5) / crop.scale_x - 0.5

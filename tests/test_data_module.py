@@ -117,13 +117,25 @@ def test_augmentation_and_downscale_keep_geometry_exact(shards):
             v, u = np.mgrid[0:8, 0:16].astype(np.float64)
             uc = (u - Ka[2].item()) / Ka[0].item() * K[0] + K[2]
             vc = (v - Ka[3].item()) / Ka[1].item() * K[1] + K[3]
-            # ... and holds the depth of the nearest source pixel (exact half-pixel ties round up; the 1e-4
-            # absorbs float32 K, far below the 1/(2 * width) spacing of the sample positions)
+            # ... and holds the depth there: bilinear where the 2x2 source samples are valid and within 5% of
+            # each other, else within 5% of the nearest source pixel; valid where that pixel is (exact
+            # half-pixel ties round up; the 1e-4 absorbs float32 K, far below the sample spacing)
             row = np.clip(np.floor(vc + 0.5 + 1e-4).astype(int), 0, 15)
             near = z[row, np.clip(np.floor(uc + 0.5 + 1e-4).astype(int), 0, 31)]
+            x, y = np.clip(uc, 0, 31), np.clip(vc, 0, 15)
+            c0, r0 = np.floor(x).astype(int), np.floor(y).astype(int)
+            c1, r1 = np.minimum(c0 + 1, 31), np.minimum(r0 + 1, 15)
+            wx, wy = x - c0, y - r0
+            quad = np.stack([z[r0, c0], z[r0, c1], z[r1, c0], z[r1, c1]])  # [4, 8, 16]
+            bilinear = ((1 - wy) * ((1 - wx) * quad[0] + wx * quad[1]) + wy * ((1 - wx) * quad[2] + wx * quad[3]))
+            smooth = (quad.min(0) > 0) & (quad.max(0) - quad.min(0) <= 0.05 * quad.min(0))
             d = b["depth"][i, 0].double()
-            scale = near[near > 0].mean() / d[torch.from_numpy(near > 0)].mean().item()
-            np.testing.assert_allclose(d.numpy() * scale, near, rtol=3e-3, atol=1e-6)
+            np.testing.assert_array_equal(d.numpy() > 0, near > 0)
+            scale = bilinear[smooth].mean() / d[torch.from_numpy(smooth)].mean().item()
+            np.testing.assert_allclose(d.numpy()[smooth] * scale, bilinear[smooth], rtol=3e-3)
+            edge = ~smooth & (near > 0)
+            assert np.all(np.abs(d.numpy()[edge] * scale - near[edge]) <= 0.05 * near[edge] * 1.003)
+            near = np.where(smooth, bilinear, np.where(near > 0, d.numpy() * scale, 0.0))  # the depth held
             # so depth_to_points of the augmented frame equals the source geometry mapped through the crop
             P = depth_to_points(d * scale, Ka).numpy()
             expect = np.stack([(uc - K[2]) / K[0] * near, (vc - K[3]) / K[1] * near, near], -1)
@@ -191,7 +203,7 @@ def test_corrupt_members_are_skipped_counted_and_logged(tmp_path, caplog):
         assert "seq_0/000000" not in b["key"] and "seq_1/000004" not in b["key"]
     assert SKIPPED.counts["CorruptMember"] >= 2
     assert SKIPPED.counts["tar_error"] >= 1
-    assert "skipped sample" in caplog.text and "undecodable" in caplog.text
+    assert "skipped sample" in caplog.text and "is not complete" in caplog.text
     assert tuple(batches[-1]["data_skipped"]) == (-1, SKIPPED.total())  # the main process's running count
 
     # with workers, each batch names its worker and that worker's count: the task sums the latest per worker

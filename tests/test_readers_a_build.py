@@ -14,8 +14,8 @@ import pytest
 
 from data_prep.__main__ import main
 from gcrafter.data.codec import decode_depth, decode_depth_png, decode_meta, decode_rgb_jpeg
-from gcrafter.data.resample import nearest_indices
 from gcrafter.geometry import cover_crop_params
+from tests.data_fixtures import assert_mask_aware_resample
 from tests.readers_a_fixtures import WRITERS
 
 H, W, CLIP = 32, 64, 2
@@ -65,14 +65,9 @@ def test_build_shards_match_analytic_scene(name, tmp_path):
                 fx, fy, cx, cy = exp.K
                 K_out = [fx * sx, fy * sy, (cx + 0.5) * sx - 0.5 - crop.x0, (cy + 0.5) * sy - 0.5 - crop.y0]
                 np.testing.assert_allclose(meta["K"][t], K_out, rtol=1e-9, err_msg=f"{key}@{fid} K")
-                rows, cols = nearest_indices(crop)
-                z_exp = exp.z[np.ix_(rows, cols)]  # the analytic depth of the source pixel each output pixel took
-                valid_exp = exp.valid[np.ix_(rows, cols)]
                 depth = decode_depth(decode_depth_png(members[f"{t:03d}.depth.png"]), dmin, dmax)
                 assert depth.shape == (H, W)
-                np.testing.assert_array_equal(depth > 0, valid_exp, err_msg=f"{key}@{fid} valid")
-                np.testing.assert_allclose(depth[valid_exp], z_exp[valid_exp], rtol=tree.depth_rtol + 3e-4,
-                                           err_msg=f"{key}@{fid} depth")
+                assert_mask_aware_resample(depth, exp.z, exp.valid, crop, rtol=tree.depth_rtol + 3e-4)
                 assert decode_rgb_jpeg(members[f"{t:03d}.rgb.jpg"]).shape == (H, W, 3)
                 seen += 1
     assert seen == frames

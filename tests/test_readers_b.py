@@ -16,6 +16,7 @@ from data_prep.readers import CorruptFrame, LayoutError, get_reader, safe_name
 from data_prep.readers.structured3d import depth_kind_evidence
 from gcrafter.data.codec import decode_depth, decode_depth_png, decode_meta, decode_rgb_jpeg
 from gcrafter.geometry import cover_crop_params
+from tests.data_fixtures import assert_mask_aware_resample
 from tests.readers_b_fixtures import (
     NORMAL,
     WRITERS,
@@ -263,12 +264,8 @@ def test_build_tiny_tree(dataset, tmp_path):
             z, valid, K = truth.z[seq, fid], truth.valid[seq, fid], truth.K[seq, fid]
             crop = cover_crop_params(*z.shape, 32, 64)
             np.testing.assert_allclose(meta["K"][i], crop.apply_to_intrinsics(torch.tensor(K)).numpy(), rtol=1e-7)
-            rows = ((np.arange(32) + crop.y0) + 0.5) * z.shape[0] // crop.resized_h  # nearest source row
-            cols = ((np.arange(64) + crop.x0) + 0.5) * z.shape[1] // crop.resized_w
-            sel = np.ix_(rows.astype(int), cols.astype(int))
             depth = decode_depth(decode_depth_png(members[f"{i:03d}.depth.png"]), *meta["depth_range"])
-            np.testing.assert_array_equal(depth > 0, valid[sel])
-            np.testing.assert_allclose(depth[valid[sel]], z[sel][valid[sel]], rtol=3e-4, atol=ATOL.get(dataset, 0))
+            assert_mask_aware_resample(depth, z, valid, crop, rtol=3e-4, atol=ATOL.get(dataset, 0))
             assert decode_rgb_jpeg(members[f"{i:03d}.rgb.jpg"]).shape == (32, 64, 3)
 
 
