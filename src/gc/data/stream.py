@@ -6,8 +6,8 @@ Training, per DataLoader worker (``rank`` and ``world_size`` are captured in the
    otherwise the split falls back to a coarser level and logs it), and resampled with
    ``wds.ResampledShards(deterministic=True)`` seeded by ``(seed, rank, worker, epoch)`` (as is every other
    draw of the stream; a resumed run skips the batches already trained on, see :meth:`TrainStream.__iter__`);
-2. tars are expanded into raw samples (bytes) by :func:`gcrafter.data.tario.tar_samples` (webdataset's
-   ``url_opener`` and ``group_by_keys`` around a fast header parser);
+2. tars are expanded into raw samples by :func:`gcrafter.data.tario.tar_samples` (members left in the
+   shard through its member index until decoded);
 3. the weights are shares of training frames: every frame (image mode) or clip (clip mode, where all
    clips of a batch have the same ``T``) first draws its dataset with probability ``weight / sum``, then a
    random entry of that dataset's buffer of still-encoded samples (its weight's share of
@@ -117,7 +117,7 @@ def _tar_handler(exn: Exception) -> bool:
 
 
 def _read_tars(src):
-    """Pipeline stage: shard urls -> raw samples (fast tar reader, webdataset grouping, counted errors)."""
+    """Stream stage: shard urls -> raw samples (member index or webdataset's reader, counted errors)."""
     return tar_samples(src, _tar_handler)
 
 
