@@ -17,6 +17,7 @@ from data_prep.build import BuildOptions
 from gcrafter.data.codec import CorruptMember, decode_depth_png, decode_rgb_jpeg
 from gcrafter.data.datamodule import ShardDataModule
 from gcrafter.data.stream import SKIPPED
+from gcrafter.data.tario import write_index
 from tests.data_fixtures import build_fake
 
 
@@ -34,7 +35,8 @@ def _bad_crc_png(data: bytes) -> bytes:
 
 
 def _damage(shard: Path, edits: dict) -> list[str]:
-    """Rewrite ``shard`` with ``edits[suffix](bytes)`` applied to the first member of each suffix."""
+    """Rewrite ``shard`` with ``edits[suffix](bytes)`` applied to the first member of each suffix, and index it
+    again: members damaged before the shard was written (its member CRC-32s agree with the bytes)."""
     with tarfile.open(shard) as tar:
         members = [(m, tar.extractfile(m).read()) for m in tar.getmembers() if m.isfile()]
     done, out = [], io.BytesIO()
@@ -47,6 +49,7 @@ def _damage(shard: Path, edits: dict) -> list[str]:
             m.size = len(data)
             tar.addfile(m, io.BytesIO(data))
     shard.write_bytes(out.getvalue())
+    write_index(shard)
     return done
 
 
