@@ -13,6 +13,7 @@ import pkgutil
 import sys
 
 import data_prep
+from gcrafter.cli.checks import check_output_dir, check_output_file, report
 
 
 def discover() -> dict[str, object]:
@@ -57,7 +58,19 @@ def main(argv: list[str] | None = None) -> int:
     if getattr(args, "_run", None) is None:
         parser.print_help()
         return 2
+    try:
+        check_output_locations(args)
+    except ValueError as e:
+        return report(f"python -m data_prep {args.command}", e)
     return int(args._run(args) or 0)
+
+
+def check_output_locations(args: argparse.Namespace) -> None:
+    """``--out`` (a folder) and ``--sheet`` (a file) can be written, checked before a command starts."""
+    if getattr(args, "out", None) is not None:
+        check_output_dir(args.out)
+    if getattr(args, "sheet", None) is not None:
+        check_output_file(args.sheet, "--sheet")
 
 
 if __name__ == "__main__":

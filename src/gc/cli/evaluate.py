@@ -5,7 +5,8 @@
     gcrafter-evaluate --table R1.json R2.json ... [--kind point|point_depth|depth|all] [--out table.md]
 
 Exit status: 0 when every clip was scored, 1 when some prediction or GT file was missing or malformed
-(they are listed in the report's ``errors`` and on stderr; the others are still scored), 2 for bad usage.
+(they are listed in the report's ``errors`` and on stderr; the others are still scored) or when no clip
+was scored at all, 2 for bad usage (checked before anything is read, one line naming the flag or file).
 """
 
 from __future__ import annotations
@@ -17,6 +18,8 @@ from pathlib import Path
 
 import torch
 
+from gcrafter.cli.checks import check_evaluate_args
+from gcrafter.cli.checks import report as report_error
 from gcrafter.eval.gt import GTError
 from gcrafter.eval.protocol import MAX_DEPTH, ProtocolConfig, evaluate_benchmark
 from gcrafter.eval.report import TABLES, load_report, make_table, write_report
@@ -89,11 +92,21 @@ def run_evaluate(args: argparse.Namespace) -> int:
     print(_summary_line(report))
     if not args.out:
         print(json.dumps(report["summary"], indent=2))
+    if not any(report["summary"].values()):
+        n, total = report["clips_evaluated"], report["clips_total"]
+        why = "none with a valid GT frame" if n else "see the errors above" if total else "the list is empty"
+        print(f"gcrafter-evaluate: error: nothing was scored: {n} of {total} clips of {gt / 'filename_list.txt'} "
+              f"read ({why})", file=sys.stderr)
+        return 1
     return 1 if report["errors"] else 0
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    try:
+        check_evaluate_args(args)
+    except ValueError as e:
+        return report_error("gcrafter-evaluate", e)
     return run_table(args) if args.table else run_evaluate(args)
 
 

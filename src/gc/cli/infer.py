@@ -7,7 +7,8 @@
     gcrafter-infer --benchmark BENCH/NAME --out PRED [...]     # <PRED>/<NAME>/<seq>/<st>_<ed>_rgb.npz, resumable
     gcrafter-infer --write-tiny-models DIR                     # DIR/model + DIR/svd, tiny random, released layouts
 
-Bad input is reported before any model is loaded (set ``GCRAFTER_DEBUG=1`` for tracebacks). Writes ``<name>.npz`` (``point_map`` float16 [T, H, W, 3], ``mask`` bool [T, H, W], plus ``intrinsics`` [T, 4]
+Bad input (flags, frames, output location) is reported before any model is loaded, see
+:mod:`gcrafter.cli.checks` (set ``GCRAFTER_DEBUG=1`` for tracebacks). Writes ``<name>.npz`` (``point_map`` float16 [T, H, W, 3], ``mask`` bool [T, H, W], plus ``intrinsics`` [T, 4]
 pixels, ``nf`` [T, 2] and ``focal`` [T]), ``<name>_disp.mp4`` and ``<name>_ply/<name>_<frame>.ply``. Bad input
 ends with a one-line error naming the problem and exit code 2.
 """
@@ -20,14 +21,23 @@ import logging
 import math
 import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from gcrafter.cli.checks import (
+    add_input_flags,
+    check_benchmark_outputs,
+    check_even_frames,
+    check_infer_args,
+    check_output_dir,
+    clean_stale_staging,
+    temp_root,
+)
 from gcrafter.export import StreamingNpzWriter, npz_is_complete, write_disparity_video, write_ply
+from gcrafter.export.staging import StagingDir
 from gcrafter.pipeline import (
     GeometryCrafterPipeline,
     InferenceOptions,
@@ -109,6 +119,7 @@ def build_parser() -> argparse.ArgumentParser:
     o.add_argument("--compress", action="store_true", help="deflate the npz (as np.savez_compressed)")
     o.add_argument("--overwrite", action="store_true", help="--benchmark: redo clips whose npz exists")
     o.add_argument("--quiet", action="store_true", help="no progress bars")
+    add_input_flags(p)
     return p
 
 
@@ -159,9 +170,11 @@ def open_checked(video: str | Path, args, settings: dict | None = None) -> tuple
     """``(base, source)``: the frames as read and as fed to the pipeline (after ``--downsample-ratio``), checked
     for readability, frame count and (with the MoGe prior) aspect ratio before any model is loaded."""
     settings = settings or {}
-    base = open_source(video, args.process_stride, args.process_length)
+    base = open_source(video, args.process_stride, args.process_length, allow_short=args.allow_short_video,
+                       allow_corrupt=args.allow_corrupt_frames)
     ratio = settings.get("downsample_ratio", args.downsample_ratio or 1.0)
     source = DownsampledSource(base, ratio) if ratio > 1.0 else base
+    check_even_frames(source)
     _check_aspect(source, args.prior)
     source.count()
     return base, source
@@ -338,14 +351,19 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         if args.write_tiny_models:
+            check_output_dir(args.write_tiny_models, "--write-tiny-models")
             m, s = write_tiny_components(args.write_tiny_models)
             print(f"tiny random components: --model-dir {m} --svd-dir {s}")
             return 0
-        with tempfile.TemporaryDirectory(prefix="gcrafter-infer-") as tmp:
+        check_infer_args(args)
+        clean_stale_staging([args.out, temp_root(args.tmp_dir)])  # left behind by killed runs
+        with StagingDir(temp_root(args.tmp_dir), "infer") as tmp:
             if args.video and not Path(args.video).exists():
                 raise InputError(f"{args.video}: no such file or folder")
             entries = benchmark_entries(Path(args.benchmark)) if args.benchmark else None
             out = Path(args.out)
+            if entries is not None:
+                check_benchmark_outputs(out, Path(args.benchmark).name, entries)
             sources = open_checked(args.video, args) if args.video else None
             prior = load_prior(args)  # models load only after every input check
             pipe = load_pipeline(args, Path(tmp))

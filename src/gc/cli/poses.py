@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from gcrafter.cli.checks import add_input_flags, check_poses_args, report
 from gcrafter.poses.fusion import fuse_point_maps
 from gcrafter.poses.io import (
     load_frames,
@@ -82,6 +83,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    add_input_flags(p)
     return p
 
 
@@ -111,7 +113,7 @@ def run(args: argparse.Namespace) -> dict:
         raise ValueError("VIDEO is required unless --tracks is given (the built-in tracker needs the frames)")
     frames = None
     if args.video is not None:
-        frames = load_frames(args.video)
+        frames = load_frames(args.video, args.allow_short_video, args.allow_corrupt_frames)
         if len(frames) != T:
             raise ValueError(f"{args.video}: video has {len(frames)} frames but the prediction has {T}")
         _match_resolution("frames", frames.shape[1:3], (H, W), args.video)
@@ -123,7 +125,7 @@ def run(args: argparse.Namespace) -> dict:
         src_hw = (H, W)
     dynamic = None
     if args.dynamic_masks:
-        dynamic = load_masks(args.dynamic_masks)
+        dynamic = load_masks(args.dynamic_masks, args.allow_short_video, args.allow_corrupt_frames)
         if len(dynamic) != T:
             raise ValueError(f"{args.dynamic_masks}: {len(dynamic)} dynamic masks but the prediction has {T} frames")
         _match_resolution("dynamic masks", dynamic.shape[1:3], (H, W), args.dynamic_masks)
@@ -197,10 +199,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
     try:
+        check_poses_args(args)
         rep = run(args)
     except (FileNotFoundError, ValueError) as e:
-        print(f"gcrafter-poses: error: {e}", file=sys.stderr)
-        return 2
+        return report("gcrafter-poses", e)
     print(f"gcrafter-poses: {rep['frames']} cameras, median reprojection {rep['reproj_median_px']:.3f} px, "
           f"{rep['static_points']} static points -> {args.out} ({rep['seconds_total']:.1f} s)")
     return 0

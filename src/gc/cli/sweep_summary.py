@@ -23,6 +23,8 @@ from pathlib import Path
 
 import yaml
 
+from gcrafter.cli.checks import check_input, check_output_dir, report
+
 __all__ = ["collect_runs", "main", "to_markdown"]
 
 METRICS = ("rel_p", "delta_p", "rel_d", "delta_d")
@@ -146,6 +148,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("dirs", nargs="+", type=Path, help="multirun (or run) directories")
     parser.add_argument("--out", type=Path, default=None, help="where summary.csv / summary.md go (default: first dir)")
     args = parser.parse_args(argv)
+    try:
+        for d in args.dirs:
+            check_input(d, "DIRS", "dir")
+        check_output_dir(args.out or args.dirs[0])
+    except ValueError as e:
+        return report("gcrafter-sweep-summary", e)
     rows = collect_runs(args.dirs)
     if not rows:
         print(f"sweep_summary: no run directories (with run.json) under {', '.join(map(str, args.dirs))}",

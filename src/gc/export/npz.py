@@ -3,20 +3,21 @@
 The released ``run.py`` writes ``np.savez(<name>.npz, point_map=float16 [T, H, W, 3], mask=bool [T, H, W])``.
 :class:`StreamingNpzWriter` produces the same file (an uncompressed zip of ``point_map.npy`` and ``mask.npy``,
 readable with ``np.load`` alone) without holding the video in memory: the arrays are memory-mapped ``.npy``
-files in a temporary folder next to the output, zipped when every frame has been written, and the ``.npz``
-appears atomically (a crash never leaves a truncated output). Extra small arrays (``intrinsics [T, 4]``,
+files in a staging folder next to the output (:mod:`gcrafter.export.staging`; the zip is built there too),
+zipped when every frame has been written, and the ``.npz`` appears atomically (a crash never leaves a
+truncated output; a killed run's staging folder is removed by the next run). Extra small arrays (``intrinsics [T, 4]``,
 ``nf [T, 2]``, ``focal [T]``) are stored alongside.
 """
 
 from __future__ import annotations
 
 import os
-import shutil
-import tempfile
 import zipfile
 from pathlib import Path
 
 import numpy as np
+
+from .staging import StagingDir
 
 __all__ = ["StreamingNpzWriter", "npz_is_complete", "read_npz_header"]
 
@@ -29,7 +30,8 @@ class StreamingNpzWriter:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.shape = (num_frames, height, width)
         self.compress = compress
-        self._tmp = Path(tempfile.mkdtemp(prefix=f".{self.path.stem}-", dir=self.path.parent))
+        self._staging = StagingDir(self.path.parent, self.path.stem)
+        self._tmp = self._staging.path
         self.point_map = np.lib.format.open_memmap(self._tmp / "point_map.npy", "w+", np.float16, (*self.shape, 3))
         self.mask = np.lib.format.open_memmap(self._tmp / "mask.npy", "w+", np.bool_, self.shape)
         self._written = np.zeros(num_frames, dtype=bool)
@@ -66,7 +68,7 @@ class StreamingNpzWriter:
             raise RuntimeError(f"{self.path}: {missing.size} frames were never written (first: {int(missing[0])})")
         self.point_map.flush()
         self.mask.flush()
-        partial = self.path.with_name(self.path.name + ".partial")
+        partial = self._tmp / (self.path.name + ".partial")
         comp = zipfile.ZIP_DEFLATED if self.compress else zipfile.ZIP_STORED
         with zipfile.ZipFile(partial, "w", compression=comp, allowZip64=True) as zf:
             zf.write(self._tmp / "point_map.npy", arcname="point_map.npy")
@@ -76,7 +78,7 @@ class StreamingNpzWriter:
                     np.lib.format.write_array(f, arr, allow_pickle=False)
         del self.point_map, self.mask
         os.replace(partial, self.path)
-        shutil.rmtree(self._tmp, ignore_errors=True)
+        self._staging.remove()
         self.closed = True
         return self.path
 
@@ -86,8 +88,7 @@ class StreamingNpzWriter:
         for attr in ("point_map", "mask"):
             if hasattr(self, attr):
                 delattr(self, attr)
-        shutil.rmtree(self._tmp, ignore_errors=True)
-        self.path.with_name(self.path.name + ".partial").unlink(missing_ok=True)
+        self._staging.remove()
 
     def __enter__(self) -> StreamingNpzWriter:
         return self

@@ -33,6 +33,7 @@ import torch
 from diffusers.utils.torch_utils import randn_tensor
 from tqdm.auto import tqdm
 
+from gcrafter.export.staging import StagingDir
 from gcrafter.models.conditioning import added_time_ids, encode_point_map, encode_video_latents
 from gcrafter.models.edm import DETERM_TIMESTEP
 
@@ -229,8 +230,8 @@ class GeometryCrafterPipeline:
         self.max_buffered_frames = 0
         log.info("%d frames %dx%d, processing %dx%d, %d window(s) of %d (overlap %d), %s, %s", T, H, W, h, w,
                  len(plan.spans), plan.window, plan.overlap, self.variant, "one pass" if whole else "two passes")
-        with tempfile.TemporaryDirectory(prefix="gcrafter-", dir=opts.tmp_dir) as tmp:
-            run = _Run(self, source, prior, opts, plan, (h, w), whole, Path(tmp))
+        with StagingDir(opts.tmp_dir or tempfile.gettempdir(), "memmaps") as tmp:  # removed when killed too
+            run = _Run(self, source, prior, opts, plan, (h, w), whole, tmp)
             yield from run.results(generator)
         if self.prior_nonfinite:
             log.warning("prior: %d non-finite points were marked invalid", self.prior_nonfinite)
