@@ -62,6 +62,13 @@ def frame_folder(path: Path, T: int = 3, H: int = 32, W: int = 48, ext: str = ".
     return path
 
 
+@pytest.fixture(scope="module")
+def short_mp4(tmp_path_factory) -> Path:
+    """A 40-frame faststart mp4 cut at 30% of its bytes."""
+    d = tmp_path_factory.mktemp("videos")
+    return cut(faststart_mp4(d / "full.mp4"), 0.3, d / "short.mp4")
+
+
 @pytest.fixture
 def no_models(monkeypatch):
     """Loading a model fails the test: every refusal must come first."""
@@ -103,8 +110,8 @@ INFER = ["--tiny-random", "--prior", "flat", "--device", "cpu", "--quiet"]
 # -- damaged media ---------------------------------------------------------------------------------------------
 
 
-def test_cut_faststart_mp4_is_refused(tmp_path, capsys, no_models):
-    short = cut(faststart_mp4(tmp_path / "full.mp4"), 0.3, tmp_path / "short.mp4")
+def test_cut_faststart_mp4_is_refused(tmp_path, capsys, no_models, short_mp4):
+    short = short_mp4
     src = open_source(short)
     assert src.header_frames == 40  # the index in front still announces every frame
     out = tmp_path / "out"
@@ -114,8 +121,8 @@ def test_cut_faststart_mp4_is_refused(tmp_path, capsys, no_models):
     assert _files(out) == [] and _files(tmp_path / "tmp") == []
 
 
-def test_short_video_allowed_warns_with_the_missing_range(tmp_path, caplog):
-    short = cut(faststart_mp4(tmp_path / "full.mp4"), 0.3, tmp_path / "short.mp4")
+def test_short_video_allowed_warns_with_the_missing_range(caplog, short_mp4):
+    short = short_mp4
     with pytest.raises(InputError, match="short.mp4"):
         read_frames(short)
     with caplog.at_level(logging.WARNING, logger="gcrafter.media.frames"):
@@ -123,7 +130,7 @@ def test_short_video_allowed_warns_with_the_missing_range(tmp_path, caplog):
     n = len(frames)
     assert 0 < n < 40
     assert f"frames {n}-39 of 40 are missing" in caplog.text
-    assert len(read_frames(faststart_mp4(tmp_path / "whole.mp4"))) == 40  # complete files pass
+    assert len(read_frames(short.with_name("full.mp4"))) == 40  # the complete file passes
 
 
 @pytest.mark.parametrize("ext,damage", [(".jpg", "cut"), (".png", "crc")])
@@ -148,8 +155,8 @@ def test_incomplete_image_in_frame_folder(tmp_path, capsys, caplog, no_models, e
         assert "frame_001.jpg: corrupt image" in caplog.text
 
 
-def test_poses_refuses_a_cut_video(tmp_path, capsys):
-    short = cut(faststart_mp4(tmp_path / "full.mp4"), 0.3, tmp_path / "short.mp4")
+def test_poses_refuses_a_cut_video(tmp_path, capsys, short_mp4):
+    short = short_mp4
     pred = tmp_path / "pred.npz"
     np.savez(pred, point_map=np.ones((40, 64, 96, 3), np.float32), mask=np.ones((40, 64, 96), bool))
     out = tmp_path / "out"
@@ -286,6 +293,7 @@ KILLED_WRITER = textwrap.dedent("""
 """)
 
 
+@pytest.mark.slow
 def test_killed_inference_leaves_nothing_after_the_next_start(tmp_path, capsys, caplog, no_models):
     out, tmp = tmp_path / "out", tmp_path / "tmp"
     npz = out / "seq" / "clip.npz"
@@ -300,6 +308,22 @@ def test_killed_inference_leaves_nothing_after_the_next_start(tmp_path, capsys, 
     left = [p for p in _files(out) + _files(tmp) if PREFIX in str(p)]
     assert left == [], left
     assert caplog.text.count("left behind by an interrupted run") == 2
+
+
+def test_stale_staging_removed_live_kept(tmp_path, capsys, caplog, no_models):
+    """The fast form of the test above: a staging folder whose lock is released as a dead process's is."""
+    from gcrafter.export import StreamingNpzWriter
+
+    out = tmp_path / "out"
+    w = StreamingNpzWriter(out / "seq" / "clip.npz", 2, 4, 4)
+    os.close(w._staging._fd)  # what the kernel does for a killed owner; the folder stays
+    w._staging._fd = None
+    dead = w._staging.path
+    with StagingDir(out, "live") as live:
+        rc, _, err = _call(infer.main, [tmp_path / "missing.mp4", "--out", out, *INFER], capsys)
+        _refused(rc, err, "gcrafter-infer", "missing.mp4")
+        assert live.is_dir() and not dead.exists()
+    assert f"removed {dead}" in caplog.text
 
 
 def test_contained_outputs_are_accepted(tmp_path):
