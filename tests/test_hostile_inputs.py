@@ -131,6 +131,9 @@ def test_short_video_allowed_warns_with_the_missing_range(caplog, short_mp4):
     assert 0 < n < 40
     assert f"frames {n}-39 of 40 are missing" in caplog.text
     assert len(read_frames(short.with_name("full.mp4"))) == 40  # the complete file passes
+    assert len(read_frames(short, process_length=n)) == n  # the frames asked for are all there
+    with pytest.raises(InputError, match="announces 40"):
+        read_frames(short, process_stride=2, process_length=n)
 
 
 @pytest.mark.parametrize("ext,damage", [(".jpg", "cut"), (".png", "crc")])
@@ -253,8 +256,9 @@ def test_poses_flags(tmp_path, capsys):
     afile.write_text("x")
     for argv, names in (
         ([pred, "--out", afile], ["--out", "is a file"]),
-        ([tmp_path / "none.npz", "--out", tmp_path / "o"], ["PREDICTION", "none.npz"]),
-        ([pred, tmp_path / "none.mp4", "--out", tmp_path / "o"], ["VIDEO", "none.mp4"]),
+        ([tmp_path / "none.npz", "--out", tmp_path / "o"], ["prediction file not found", "none.npz"]),
+        ([pred, tmp_path / "none.mp4", "--out", tmp_path / "o"], ["video not found", "none.mp4"]),
+        ([pred, "--out", tmp_path / "o", "--tracks", tmp_path / "t.npz"], ["--tracks", "t.npz"]),
         ([pred, "--out", tmp_path / "o", "--window", "1"], ["--window"]),
         ([pred, "--out", tmp_path / "o", "--overlap", "12"], ["--overlap"]),
         ([pred, "--out", tmp_path / "o", "--fuse-stride", "0"], ["--fuse-stride"]),

@@ -216,9 +216,8 @@ def check_evaluate_args(args: argparse.Namespace) -> None:
 
 
 def check_poses_args(args: argparse.Namespace) -> None:
-    """``gcrafter-poses``: input files, numbers, ``--K`` and the output folder."""
-    check_input(args.prediction, "PREDICTION", "file")
-    check_input(args.video, "VIDEO", "any")
+    """``gcrafter-poses``: numbers, the optional inputs and the output folder (the prediction and the video
+    are named by their readers)."""
     check_input(args.tracks, "--tracks", "file")
     check_input(args.dynamic_masks, "--dynamic-masks", "any")
     check_number("--window", args.window, minimum=2, integer=True)

@@ -9,8 +9,9 @@ Decoded chunks keep the memory layout of the released ``run.py`` (``[n, H, W, 3]
 Inputs are checked for what they claim before any frame is used:
 
 - a video must decode as many frames as its header announces (``CAP_PROP_FRAME_COUNT``; a cut file whose
-  index sits at the front decodes only its first part). A shortfall is an :class:`InputError`; with
-  ``allow_short=True`` a warning naming the missing frame range, and the decoded frames are used.
+  index sits at the front decodes only its first part), unless every frame that ``process_length`` asks for
+  decodes. A shortfall is an :class:`InputError`; with ``allow_short=True`` a warning naming the missing
+  frame range, and the decoded frames are used.
 - every image of a frame folder must be complete (:mod:`gcrafter.media.integrity`: a JPEG without its end
   marker, a PNG with a bad CRC or no IEND), checked for every file when the source opens. With
   ``allow_corrupt=True`` a warning per file, and what the decoder makes of it is used.
@@ -195,9 +196,11 @@ class VideoFileSource(_DecodedSource):
             cap.release()
 
     def _check_header(self, decoded: int) -> None:
-        claimed = self.header_frames
+        claimed, rule = self.header_frames, self.rule
         if claimed is None or decoded >= claimed:
             return
+        if rule.length > 0 and (rule.length - 1) * rule.stride < decoded:
+            return  # every frame asked for (--process-length) decodes; the missing ones are not used
         missing = f"frames {decoded}-{claimed - 1} of {claimed} are missing"
         if not self.allow_short:
             raise InputError(f"{self.path}: decodes {decoded} frames, its header announces {claimed} ({missing}: "
