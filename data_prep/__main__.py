@@ -13,7 +13,7 @@ import pkgutil
 import sys
 
 import data_prep
-from gcrafter.cli.checks import check_output_dir, check_output_file, report
+from gcrafter.cli.checks import check_number, check_output_dir, check_output_file, report
 
 
 def discover() -> dict[str, object]:
@@ -59,18 +59,32 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     try:
-        check_output_locations(args)
+        check_common_arguments(args)
     except ValueError as e:
         return report(f"python -m data_prep {args.command}", e)
     return int(args._run(args) or 0)
 
 
-def check_output_locations(args: argparse.Namespace) -> None:
-    """``--out`` (a folder) and ``--sheet`` (a file) can be written, checked before a command starts."""
+# Flags shared by several commands and not checked by the commands themselves: name -> smallest value.
+_AT_LEAST = {"chunk_size": 1, "samples": 1, "limit_clips": 1}
+
+
+def check_common_arguments(args: argparse.Namespace) -> None:
+    """Before a command starts: ``--out`` (a folder) and ``--sheet`` (a file) can be written, counts are in
+    range, ``--device`` is a torch device."""
     if getattr(args, "out", None) is not None:
         check_output_dir(args.out)
     if getattr(args, "sheet", None) is not None:
         check_output_file(args.sheet, "--sheet")
+    for name, lo in _AT_LEAST.items():
+        check_number("--" + name.replace("_", "-"), getattr(args, name, None), minimum=lo, integer=True)
+    if getattr(args, "device", None) is not None:
+        import torch
+
+        try:
+            torch.device(args.device)
+        except (RuntimeError, ValueError):
+            raise ValueError(f"--device {args.device!r}: not a torch device (cpu, cuda, cuda:1)") from None
 
 
 if __name__ == "__main__":

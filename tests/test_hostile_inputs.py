@@ -279,6 +279,12 @@ def test_sweep_summary_and_data_prep_locations(tmp_path, capsys):
     _refused(rc, err, "python -m data_prep synthetic", "--out", "afile")
     rc, _, err = _call(data_prep_main.main, ["inspect", tmp_path, "--sheet", afile / "sheet.png"], capsys)
     _refused(rc, err, "python -m data_prep inspect", "--sheet")
+    rc, _, err = _call(data_prep_main.main, ["inspect", tmp_path, "--samples", "0"], capsys)
+    _refused(rc, err, "python -m data_prep inspect", "--samples")
+    rc, _, err = _call(data_prep_main.main, ["prior", tmp_path, "--model", "synthetic", "--chunk-size", "0"], capsys)
+    _refused(rc, err, "python -m data_prep prior", "--chunk-size")
+    rc, _, err = _call(data_prep_main.main, ["prior", tmp_path, "--model", "synthetic", "--device", "gpu!"], capsys)
+    _refused(rc, err, "python -m data_prep prior", "--device")
 
 
 # -- interrupted runs ------------------------------------------------------------------------------------------
