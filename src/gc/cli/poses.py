@@ -196,10 +196,10 @@ def run(args: argparse.Namespace) -> dict:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    if args.threads:
-        torch.set_num_threads(args.threads)
     try:
         check_poses_args(args)
+        if args.threads:
+            torch.set_num_threads(args.threads)
         rep = run(args)
     except (FileNotFoundError, ValueError) as e:
         return report("gcrafter-poses", e)

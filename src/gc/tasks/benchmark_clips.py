@@ -28,7 +28,7 @@ from gcrafter.data.resample import crop_intrinsics_np, nearest_indices, resample
 from gcrafter.eval.gt import ClipEntry, GTClip, load_gt, read_filename_list
 from gcrafter.eval.protocol import MAX_DEPTH
 from gcrafter.geometry import CoverCrop, clip_scale
-from gcrafter.media.frames import VideoFileSource
+from gcrafter.media.frames import read_frames
 from gcrafter.poses.intrinsics import estimate_intrinsics
 
 __all__ = [
@@ -119,11 +119,10 @@ def output_crop(height: int, width: int, size: tuple[int, int] | None, where: st
 
 def _read_rgb(path: Path, frames: int) -> np.ndarray:
     """The first ``frames`` frames of an mp4 as uint8 ``[T, H, W, 3]``."""
-    source = VideoFileSource(path, process_length=frames)
-    video = torch.cat(list(source.chunks(frames)))  # [T, 3, H, W] float in [0, 1] (exact k / 255)
-    if video.shape[0] < frames:
-        raise ValueError(f"{path}: {video.shape[0]} frames decoded, the ground truth has {frames}")
-    return (video * 255).round().to(torch.uint8).permute(0, 2, 3, 1).numpy()  # [T, H, W, 3]
+    rgb = read_frames(path, process_length=frames)  # [T, H, W, 3] uint8
+    if rgb.shape[0] < frames:
+        raise ValueError(f"{path}: {rgb.shape[0]} frames decoded, the ground truth has {frames}")
+    return rgb
 
 
 def load_clip(gt_dir: str | Path, entry: ClipEntry, name: str, frames: int, size: tuple[int, int] | None) -> BenchClip:
