@@ -230,10 +230,10 @@ class ShardDataModule(L.LightningDataModule):
         if trainer is None:
             self._passes = getattr(self, "_passes", -1) + 1
             return self._passes, 0
-        per_epoch = trainer.num_training_batches
+        per_epoch = getattr(trainer, "num_training_batches", None)
         per_epoch = self.epoch_batches if not per_epoch or per_epoch == float("inf") else int(per_epoch)
-        batches = int(trainer.global_step) * int(getattr(trainer, "accumulate_grad_batches", 1) or 1)
-        epoch = int(trainer.current_epoch)
+        batches = int(getattr(trainer, "global_step", 0)) * int(getattr(trainer, "accumulate_grad_batches", 1) or 1)
+        epoch = int(getattr(trainer, "current_epoch", 0))
         return epoch, max(0, min(batches - epoch * per_epoch, per_epoch))
 
     def train_dataloader(self):

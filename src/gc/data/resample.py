@@ -5,8 +5,8 @@ crop ``[y0:y0+out_h, x0:x0+out_w]``. Output pixel centre ``j`` maps to input coo
 ``(j + x0 + 0.5) / scale_x - 0.5`` (OpenCV's pixel-centre convention), which is what
 ``CoverCrop.apply_to_intrinsics`` assumes. RGB is resampled with ``INTER_AREA`` when shrinking (resize,
 then crop) and bilinearly otherwise, by one ``warpAffine`` that computes only the output pixels (the
-random-resize zoom would otherwise resize up to 2.25x the output and then throw most of it away); depth
-masks take the nearest input pixel (two ``take``s, 6x faster than 2-D fancy indexing).
+random-resize zoom would otherwise resize up to 2.25x the output and then throw most of it away); masks
+take the nearest input pixel (two ``take``s, 6x faster than 2-D fancy indexing).
 
 Depth (and stored priors) follow :func:`resample_depth`, the mask-aware rule: bilinear at the same
 output-to-input mapping as the RGB warp where the 2x2 input samples that contribute are all valid and close
