@@ -10,7 +10,7 @@ see :mod:`gcrafter.eval.gt`) becomes one :class:`BenchClip`:
   filter when shrinking (bilinear otherwise), depth, mask and GT points with the nearest input pixel, ``K``
   exactly;
 - ``batch`` in the contract of :mod:`gcrafter.data.targets` (``B = 1``): ``rgb`` uint8 ``[1, T, 3, h, w]``,
-  ``depth`` float16 ``[1, T, h, w]`` divided by the clip's mean valid z (0 = invalid), ``mask`` bool
+  ``depth`` float32 ``[1, T, h, w]`` divided by the clip's mean valid z (0 = invalid), ``mask`` bool
   ``[1, T, h, w]``, ``K`` float32 ``[1, T, 4]``, ``key = ["<NAME>/<seq>/<st>_<ed>"]``;
 - ``gt``: the resized GT (:class:`gcrafter.eval.GTClip`, metres as stored) the protocol scores against.
 """
@@ -28,7 +28,7 @@ from gcrafter.data.resample import crop_intrinsics_np, nearest_indices, resample
 from gcrafter.eval.gt import ClipEntry, GTClip, load_gt, read_filename_list
 from gcrafter.eval.protocol import MAX_DEPTH
 from gcrafter.geometry import CoverCrop, clip_scale
-from gcrafter.pipeline.sources import VideoFileSource
+from gcrafter.media.frames import read_frames
 from gcrafter.poses.intrinsics import estimate_intrinsics
 
 __all__ = [
@@ -119,11 +119,10 @@ def output_crop(height: int, width: int, size: tuple[int, int] | None, where: st
 
 def _read_rgb(path: Path, frames: int) -> np.ndarray:
     """The first ``frames`` frames of an mp4 as uint8 ``[T, H, W, 3]``."""
-    source = VideoFileSource(path, process_length=frames)
-    video = torch.cat(list(source.chunks(frames)))  # [T, 3, H, W] float in [0, 1] (exact k / 255)
-    if video.shape[0] < frames:
-        raise ValueError(f"{path}: {video.shape[0]} frames decoded, the ground truth has {frames}")
-    return (video * 255).round().to(torch.uint8).permute(0, 2, 3, 1).numpy()  # [T, H, W, 3]
+    rgb = read_frames(path, process_length=frames)  # [T, H, W, 3] uint8
+    if rgb.shape[0] < frames:
+        raise ValueError(f"{path}: {rgb.shape[0]} frames decoded, the ground truth has {frames}")
+    return rgb
 
 
 def load_clip(gt_dir: str | Path, entry: ClipEntry, name: str, frames: int, size: tuple[int, int] | None) -> BenchClip:
@@ -144,12 +143,12 @@ def load_clip(gt_dir: str | Path, entry: ClipEntry, name: str, frames: int, size
     valid = gt.valid_mask[:, rows[:, None], cols[None, :]] & torch.isfinite(points).all(-1) & (z > 0)  # [T, h, w]
     if not bool(valid.any()):
         raise ValueError(f"{gt_dir / entry.data}: no valid ground-truth pixel in the first {T} frames")
-    depth = torch.where(valid, z / clip_scale(z, valid), torch.zeros_like(z)).half()  # [T, h, w], mean valid z = 1
+    depth = torch.where(valid, z / clip_scale(z, valid), torch.zeros_like(z)).float()  # [T, h, w], mean valid z = 1
     rgb_out = np.stack([resample_rgb(frame, crop) for frame in rgb])  # [T, h, w, 3]
     key = f"{name}/{entry.video.removesuffix('.mp4').removesuffix('_rgb')}"
     batch = {
         "rgb": torch.from_numpy(rgb_out).permute(0, 3, 1, 2).contiguous()[None],  # [1, T, 3, h, w] uint8
-        "depth": depth[None],  # [1, T, h, w] float16
+        "depth": depth[None],  # [1, T, h, w] float32
         "mask": valid[None],  # [1, T, h, w] bool
         "K": K_out[None],  # [1, T, 4] float32
         "key": [key],
