@@ -37,8 +37,8 @@ from gcrafter.cli.checks import (
     temp_root,
 )
 from gcrafter.export import StreamingNpzWriter, npz_is_complete, write_disparity_video, write_ply
-from gcrafter.models.pmap_recovery import intrinsics_from_nf
 from gcrafter.export.staging import StagingDir
+from gcrafter.models.pmap_recovery import intrinsics_from_nf
 from gcrafter.pipeline import (
     GeometryCrafterPipeline,
     InferenceOptions,

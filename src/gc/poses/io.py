@@ -11,9 +11,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..export.prediction import Prediction, PredictionError, read_prediction
 from gcrafter.media.frames import VideoFileSource, check_images, image_files, read_frames, read_image
 
+from ..export.prediction import Prediction, PredictionError, read_prediction
 from .tracks import Tracks
 
 __all__ = [
