@@ -226,7 +226,7 @@ def check_poses_args(args: argparse.Namespace) -> None:
         raise UsageError(f"--overlap must be smaller than --window ({args.window}), got {args.overlap}")
     for flag, value, lo in (("--dynamic-dilate", args.dynamic_dilate, 0), ("--max-corners", args.max_corners, 1),
                             ("--lk-window", args.lk_window, 3), ("--max-tracks-per-window", args.max_tracks_per_window, 1),
-                            ("--iters", args.iters, 1), ("--lbfgs-iters", args.lbfgs_iters, 0),
+                            ("--iters", args.iters, 1),
                             ("--fuse-stride", args.fuse_stride, 1), ("--threads", args.threads, 1)):
         check_number(flag, value, minimum=lo, integer=True)
     for flag, value in (("--fb-threshold", args.fb_threshold), ("--delta", args.delta)):
