@@ -13,7 +13,7 @@ from gcrafter.models.edm import sample_log_normal_sigma
 
 def _batch(B=2, T=3, H=16, W=32, seed=0):
     gen = torch.Generator().manual_seed(seed)
-    depth = (1.0 + 4.0 * torch.rand(B, T, H, W, generator=gen)).half()
+    depth = (1.0 + 4.0 * torch.rand(B, T, H, W, generator=gen))  # float32, the batch contract
     mask = torch.rand(B, T, H, W, generator=gen) > 0.2
     K = torch.tensor([30.0, 30.0, (W - 1) / 2, (H - 1) / 2]).expand(B, T, 4).clone()
     rgb = (torch.rand(B, T, 3, H, W, generator=gen) * 255).to(torch.uint8)

@@ -32,7 +32,7 @@ def compact_batch(B: int = 2, T: int = 1, H: int = 32, W: int = 64, seed: int = 
         d = torch.stack(clip_d)
         m = torch.stack(clip_m)
         scale = d[m].mean()
-        depth.append((d / scale).half())
+        depth.append((d / scale).float())  # float32, the batch contract
         mask.append(m)
         rgb.append(torch.stack(clip_rgb))
         K.append(torch.tensor([[f, f, (W - 1) / 2, (H - 1) / 2]] * T))
