@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from gcrafter.cli.checks import add_input_flags, check_poses_args, report
 from gcrafter.poses.fusion import fuse_point_maps
 from gcrafter.poses.io import (
     load_frames,
@@ -65,12 +66,10 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--square-pixels", action="store_true", help="fit fx = fy")
     g.add_argument("--optimize-focal", action="store_true", help="optimise one shared focal scale")
     g.add_argument("--optimize-depth-scale", action="store_true", help="optimise a depth scale per frame (flicker)")
-    g.add_argument("--solver", default=PoseConfig.solver, choices=["lm", "adam"], help="Levenberg-Marquardt, or Adam then L-BFGS")
     g.add_argument("--loss", default=PoseConfig.loss, choices=["huber", "cauchy", "l2"], help="robust loss")
     g.add_argument("--delta", type=float, default=PoseConfig.delta, help="robust loss scale (pixels)")
     g.add_argument("--depth-weight", type=float, default=PoseConfig.depth_weight, help="weight of the relative-depth residual")
-    g.add_argument("--iters", type=int, default=None, help=f"LM iterations (default {PoseConfig.lm_iters}) or Adam iterations ({PoseConfig.adam_iters})")
-    g.add_argument("--lbfgs-iters", type=int, default=PoseConfig.lbfgs_iters, help="L-BFGS iterations after Adam (adam solver)")
+    g.add_argument("--iters", type=int, default=PoseConfig.lm_iters, help="Levenberg-Marquardt iterations at most")
     g = p.add_argument_group("point cloud")
     g.add_argument("--voxel-size", type=float, default=0.0, help="voxel edge (point-map units); 0 = ~2 px at the median depth")
     g.add_argument("--fuse-stride", type=int, default=1, help="use every n-th frame for the static cloud")
@@ -82,6 +81,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    add_input_flags(p)
     return p
 
 
@@ -111,7 +111,7 @@ def run(args: argparse.Namespace) -> dict:
         raise ValueError("VIDEO is required unless --tracks is given (the built-in tracker needs the frames)")
     frames = None
     if args.video is not None:
-        frames = load_frames(args.video)
+        frames = load_frames(args.video, args.allow_short_video, args.allow_corrupt_frames)
         if len(frames) != T:
             raise ValueError(f"{args.video}: video has {len(frames)} frames but the prediction has {T}")
         _match_resolution("frames", frames.shape[1:3], (H, W), args.video)
@@ -123,7 +123,7 @@ def run(args: argparse.Namespace) -> dict:
         src_hw = (H, W)
     dynamic = None
     if args.dynamic_masks:
-        dynamic = load_masks(args.dynamic_masks)
+        dynamic = load_masks(args.dynamic_masks, args.allow_short_video, args.allow_corrupt_frames)
         if len(dynamic) != T:
             raise ValueError(f"{args.dynamic_masks}: {len(dynamic)} dynamic masks but the prediction has {T} frames")
         _match_resolution("dynamic masks", dynamic.shape[1:3], (H, W), args.dynamic_masks)
@@ -138,15 +138,9 @@ def run(args: argparse.Namespace) -> dict:
     K = _parse_K(args.K) if args.K else pred.K
     intr = "given" if args.K else args.intrinsics
     pose_cfg = PoseConfig(
-        solver=args.solver, loss=args.loss, delta=args.delta, depth_weight=args.depth_weight,
-        optimize_focal=args.optimize_focal, optimize_depth_scale=args.optimize_depth_scale,
-        lbfgs_iters=args.lbfgs_iters,
+        loss=args.loss, delta=args.delta, depth_weight=args.depth_weight, optimize_focal=args.optimize_focal,
+        optimize_depth_scale=args.optimize_depth_scale, lm_iters=args.iters,
     )
-    if args.iters is not None:
-        if args.solver == "lm":
-            pose_cfg.lm_iters = args.iters
-        else:
-            pose_cfg.adam_iters = args.iters
     cfg = ReconstructConfig(
         window=args.window, overlap=args.overlap, intrinsics=intr, square_pixels=args.square_pixels,
         dynamic_dilate=args.dynamic_dilate, max_tracks_per_window=args.max_tracks_per_window,
@@ -194,13 +188,13 @@ def run(args: argparse.Namespace) -> dict:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    if args.threads:
-        torch.set_num_threads(args.threads)
     try:
+        check_poses_args(args)
+        if args.threads:
+            torch.set_num_threads(args.threads)
         rep = run(args)
     except (FileNotFoundError, ValueError) as e:
-        print(f"gcrafter-poses: error: {e}", file=sys.stderr)
-        return 2
+        return report("gcrafter-poses", e)
     print(f"gcrafter-poses: {rep['frames']} cameras, median reprojection {rep['reproj_median_px']:.3f} px, "
           f"{rep['static_points']} static points -> {args.out} ({rep['seconds_total']:.1f} s)")
     return 0
