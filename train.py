@@ -7,19 +7,32 @@
 from __future__ import annotations
 
 import logging
-import time
+import sys
 from pathlib import Path
 
 import hydra
 import lightning as L
+import torch
 from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
-from lightning.pytorch.utilities.exceptions import SIGTERMException
+from lightning.pytorch.utilities import rank_zero_only
 from omegaconf import DictConfig, OmegaConf, open_dict
 
+from gcrafter.batch_plan import plan_batch
 from gcrafter.config_checks import ConfigError, validate_config
+from gcrafter.fit_stage import fit_stage
 from gcrafter.hydra_glue import instantiate_group
-from gcrafter.runs import EXPORT_DIR, read_run_info, resolve_init_from, resume_checkpoint, write_run_info
+from gcrafter.precision import resolve_precision, uses_gpu
+from gcrafter.runs import (
+    discard_unstarted_run_dir,
+    failure_reason,
+    has_checkpoints,
+    previous_launch_note,
+    read_run_info,
+    resolve_init_from,
+    resume_checkpoint,
+    write_run_info,
+)
 
 log = logging.getLogger("train")
 
@@ -34,52 +47,68 @@ def prepare_run_dir(cfg: DictConfig) -> Path:
     return run_dir
 
 
+def build(cfg: DictConfig, run_dir: Path):
+    """Resume checkpoint, trainer (the stage's precision, the batch plan's accumulation), datamodule, task."""
+    init_from = resolve_init_from(cfg.init_from, Path(cfg.paths.output_root), cfg.stage.previous, cfg.preset_name)
+    # resume=RUN_DIR, or an interrupted run re-launched into its own directory (sweeps, requeued jobs)
+    ckpt_path = resume_checkpoint(cfg.resume or (str(run_dir) if has_checkpoints(run_dir) else None))
+    precision = resolve_precision(cfg.trainer.precision, cfg.stage.precision,
+                                  uses_gpu(cfg.trainer.accelerator, torch.cuda.is_available()))
+    L.seed_everything(cfg.seed, workers=True)  # PL_GLOBAL_SEED: also the seed of the per-rank step noise
+    trainer: L.Trainer = instantiate(
+        cfg.trainer, precision=precision, accumulate_grad_batches=1,
+        callbacks=instantiate_group(cfg.get("callbacks"), "callback"),
+        logger=instantiate_group(cfg.get("logger"), "logger") or False,
+    )
+    plan = plan_batch(int(cfg.data.batch_size), trainer.num_devices * trainer.num_nodes, cfg.batch.max_per_device,
+                      cfg.trainer.accumulate_grad_batches)
+    trainer.accumulate_grad_batches = plan.accumulation
+    log.info("%s; precision %s", plan.line(), precision)
+    log.info("Instantiating datamodule <%s>", cfg.data._target_)
+    datamodule = instantiate(cfg.data, batch_size=plan.per_device)
+    log.info("Instantiating task <%s> (init_from=%s)", cfg.model._target_, init_from)
+    task = instantiate(cfg.model, init_from=str(init_from) if init_from else None)
+    info = {"init_from": str(init_from) if init_from else None, "precision": precision,
+            "batch": {"per_device": plan.per_device, "devices": plan.devices, "accumulation": plan.accumulation,
+                      "global": plan.global_batch}}
+    return ckpt_path, trainer, datamodule, task, info
+
+
 def train(cfg: DictConfig) -> dict:
     """Train one stage; returns the final logged metrics (floats)."""
-    validate_config(cfg)
     run_dir = prepare_run_dir(cfg)
-    previous = read_run_info(run_dir)
+    first_rank = rank_zero_only.rank == 0  # DDP ranks > 0 re-run this script into the same directory
+    previous = read_run_info(run_dir) if first_rank else {}
     if previous.get("status") == "finished":  # a re-launched sweep skips the runs it already finished
         log.info("%s already finished (run.json); skipping", run_dir)
         return previous.get("metrics", {})
+    if note := previous_launch_note(previous):
+        log.warning("%s: %s", run_dir, note)
     try:
-        init_from = resolve_init_from(cfg.init_from, Path(cfg.paths.output_root), cfg.stage.previous, cfg.preset_name)
-    except FileNotFoundError as err:  # the predecessor stage is missing: name the key
-        raise ConfigError(str(err)) from err
-    # resume=RUN_DIR, or an interrupted run re-launched into its own directory (sweeps, requeued jobs)
-    ckpt_path = resume_checkpoint(cfg.resume or (str(run_dir) if (run_dir / "checkpoints/last.ckpt").is_file() else None))
-    L.seed_everything(cfg.seed, workers=True)
-    OmegaConf.save(cfg, run_dir / "config.yaml", resolve=True)
-    write_run_info(run_dir, stage=cfg.stage.name, preset=cfg.preset_name, status="running",
-                   init_from=str(init_from) if init_from else None)
-
-    log.info("Instantiating datamodule <%s>", cfg.data._target_)
-    datamodule = instantiate(cfg.data)
-    log.info("Instantiating task <%s> (init_from=%s)", cfg.model._target_, init_from)
-    task = instantiate(cfg.model, init_from=str(init_from) if init_from else None)
-    trainer: L.Trainer = instantiate(
-        cfg.trainer, callbacks=instantiate_group(cfg.get("callbacks"), "callback"),
-        logger=instantiate_group(cfg.get("logger"), "logger") or False,
-    )
-    try:
-        trainer.fit(task, datamodule=datamodule, ckpt_path=str(ckpt_path) if ckpt_path else None)
-    except SIGTERMException:  # PreemptionCheckpoint has written checkpoints/last.ckpt
-        write_run_info(run_dir, status="preempted", global_step=trainer.global_step)
-        log.warning("Preempted at step %d; continue with resume=%s", trainer.global_step, run_dir)
-        raise SystemExit(143) from None  # 128 + SIGTERM, as a killed job reports
-
-    metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if getattr(v, "numel", lambda: 1)() == 1}
-    if trainer.is_global_zero:
-        task.export(run_dir / EXPORT_DIR)
-        write_run_info(run_dir, status="finished", finished_at=time.time(), global_step=trainer.global_step,
-                       metrics=metrics)
-        log.info("Finished %s: %s; exported to %s", cfg.stage.name, run_dir, run_dir / EXPORT_DIR)
-    return metrics
+        validate_config(cfg)
+        ckpt_path, trainer, datamodule, task, info = build(cfg, run_dir)
+    except BaseException as err:
+        if first_rank and previous:  # an existing run: its status says why this launch stopped
+            write_run_info(run_dir, status="failed", reason=failure_reason(err))
+        elif first_rank:  # nothing started: no empty run directory is left behind
+            discard_unstarted_run_dir(run_dir)
+        if isinstance(err, (ValueError, FileNotFoundError)) and not isinstance(err, ConfigError):
+            raise ConfigError(str(err)) from err  # a bad value or a missing file: reported in one line
+        raise
+    if first_rank:
+        OmegaConf.save(cfg, run_dir / "config.yaml", resolve=True)
+        write_run_info(run_dir, stage=cfg.stage.name, preset=cfg.preset_name, status="running",
+                       resumed_from=str(ckpt_path) if ckpt_path else None, **info)
+    return fit_stage(trainer, task, datamodule, run_dir, ckpt_path)
 
 
 @hydra.main(version_base="1.3", config_path="conf", config_name="train")
 def main(cfg: DictConfig) -> float | None:
-    metrics = train(cfg)
+    try:
+        metrics = train(cfg)
+    except ConfigError as err:  # a user mistake: one line naming the key or file, exit 2
+        print(f"train.py: {err}", file=sys.stderr)
+        raise SystemExit(2) from None
     return metrics.get("val/rel_p")
 
 

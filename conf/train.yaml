@@ -27,11 +27,15 @@ stage:
   name: no_experiment   # set by the experiment
   previous: null
   max_steps: ???
-  batch_size: ???
+  batch_size: ???         # the global batch of one optimiser step (the paper's figure), whatever the device
+                          # count: per device x devices x nodes x accumulation (gcrafter.batch_plan; preset: batch)
   frames: [1, 1]          # clip length range [T_min, T_max]; [1, 1] = image mode
   val_every: 1000         # optimiser steps between validations (and checkpoints)
+  max_per_device: null    # per-device memory cap: more gradient accumulation, never a smaller global batch
+  precision: 32-true      # the stage's precision on GPUs (trainer.precision=null); the CPU trains in 32-true
   quickstart:
     max_steps: 40
     batch_size: 2
     frames: [1, 1]
     val_every: 20
+    max_per_device: null

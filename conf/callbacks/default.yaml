@@ -8,9 +8,21 @@ checkpoint:
   monitor: val/rel_p
   mode: min
   every_n_train_steps: ${trainer.val_check_interval}  # checkpoint after each validation
-lr_monitor:
+lr_monitor:                     # train/lr (the scheduler's name in TrainTask.configure_optimizers)
   _target_: lightning.pytorch.callbacks.LearningRateMonitor
   logging_interval: step
+throughput:                     # train/device/samples_per_sec (clips), train/device/items_per_sec (frames)
+  _target_: lightning.pytorch.callbacks.ThroughputMonitor
+  batch_size_fn:
+    _target_: gcrafter.tasks.monitoring.clips_in_batch
+    _partial_: true
+  length_fn:
+    _target_: gcrafter.tasks.monitoring.frames_in_batch
+    _partial_: true
+  window_size: 20
+device_stats:                   # CUDA memory statistics on GPUs (nothing on the CPU: cpu_stats false)
+  _target_: lightning.pytorch.callbacks.DeviceStatsMonitor
+  cpu_stats: false
 progress:
   _target_: lightning.pytorch.callbacks.TQDMProgressBar
   refresh_rate: 1
@@ -19,9 +31,8 @@ preemption:
   dirpath: ${paths.run_dir}/checkpoints
 rng_state:
   _target_: gcrafter.tasks.fault_tolerance.RNGStateCheckpoint
-monitor:
-  _target_: gcrafter.tasks.monitoring.TrainingMonitor
-  log_every_n_steps: ${trainer.log_every_n_steps}
+batch_plan:                     # "batch: P per device x D devices x A accumulation = G global" at start
+  _target_: gcrafter.tasks.monitoring.BatchPlanLine
 visuals:  # TensorBoard RGB | GT disparity | predicted disparity | mask, and a point cloud (tasks with latest_visuals)
   _target_: gcrafter.tasks.visualize.PointMapVisualizer
   every_n_steps: ${trainer.val_check_interval}

@@ -6,7 +6,12 @@ stage:
   name: unet_stage1
   previous: vae_stage2
   max_steps: 40000
-  batch_size: 8
+  batch_size: 8            # global (paper: 8 on 8 GPUs)
+  max_per_device: 1        # one clip per GPU (stage 2: up to 110 frames); fewer devices accumulate
+  lr:                      # the preset picks one (model.optimizer.lr)
+    full: 1.0e-5           # the paper's, for the pretrained 1.5 B UNet
+    quickstart: 1.0e-3     # a freshly initialised tiny UNet learns visibly in a few dozen steps
+  precision: bf16-mixed    # the 1.5 B UNet in bf16 autocast on GPUs; its loss in fp32 (docs/training_choices.md)
   frames: [1, 25]
   val_every: 1000
   quickstart:
@@ -14,6 +19,9 @@ stage:
     batch_size: 2
     frames: [1, 4]
     val_every: 15
+model:
+  optimizer:
+    lr: ${stage.lr.${preset_name}}
 callbacks:
   visuals:                      # grids + point cloud (+ a disparity video when moviepy is installed)
     _target_: gcrafter.tasks.unet_visuals.UNetVisualizer

@@ -6,9 +6,11 @@ stage:
   name: vae_stage2
   previous: vae_stage1
   max_steps: 20000
-  batch_size: 8
+  batch_size: 8            # global (paper: 8 on 8 GPUs)
   frames: [1, 8]
   val_every: 1000
+  max_per_device: 1        # one clip of up to 8 frames per GPU, as in the paper
+  precision: 32-true       # log-depth and mask heads and the losses in fp32 (docs/training_choices.md)
   quickstart:              # tiny models, 64x128 synthetic clips, 2 CPU cores: a few minutes
     max_steps: 40
     batch_size: 1

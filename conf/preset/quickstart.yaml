@@ -8,6 +8,8 @@ defaults:
   - override /data: synthetic
   - override /trainer: quickstart
 preset_name: quickstart
+batch:
+  max_per_device: ${stage.quickstart.max_per_device}
 trainer:  # the quickstart's run length, whichever trainer= is chosen (e.g. trainer=ddp trainer.accelerator=cpu)
   max_steps: ${stage.quickstart.max_steps}
   val_check_interval: ${stage.quickstart.val_every}

@@ -1,16 +1,17 @@
-# Single device (GPU when available). Per-device batch: stage.batch_size; global batch is logged.
+# Single device (GPU when available). stage.batch_size is the global batch: train.py splits it over
+# devices x nodes and gradient accumulation (gcrafter.batch_plan; the start-of-run line shows the split).
 _target_: lightning.pytorch.Trainer
 accelerator: auto
 devices: 1
 num_nodes: 1
 strategy: auto
-precision: 32-true
+precision: null          # null: the stage's default (stage.precision on GPUs, 32-true on the CPU; gcrafter.precision)
 max_steps: ${stage.max_steps}
 val_check_interval: ${stage.val_every}
 check_val_every_n_epoch: null
 limit_val_batches: 8
 log_every_n_steps: 10
-accumulate_grad_batches: 1
+accumulate_grad_batches: null  # null: derived from the global batch, the devices and batch.max_per_device
 gradient_clip_val: 1.0
 num_sanity_val_steps: 0
 enable_model_summary: true

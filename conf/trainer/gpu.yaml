@@ -1,7 +1,6 @@
-# One GPU, bf16 mixed precision.
+# One GPU, in the stage's precision (VAE: 32-true, UNet: bf16-mixed; stage.precision).
 defaults:
   - default
   - _self_
 accelerator: gpu
 devices: 1
-precision: bf16-mixed

@@ -8,17 +8,31 @@ trained networks in the released ``save_pretrained`` layout (``point_map_vae/``,
 from __future__ import annotations
 
 import json
+import logging
+import os
+import shutil
 import time
+import zipfile
 from pathlib import Path
+
+log = logging.getLogger(__name__)
 
 __all__ = [
     "EXPORT_DIR",
+    "CorruptCheckpointError",
+    "checkpoint_problem",
+    "discard_unstarted_run_dir",
+    "failure_reason",
     "find_latest_run",
+    "has_checkpoints",
+    "previous_launch_note",
     "read_run_info",
     "resolve_init_from",
     "resume_checkpoint",
     "write_run_info",
 ]
+
+HYDRA_FILES = (".hydra", "train.log")  # what Hydra writes into a run directory before train.py runs
 
 EXPORT_DIR = "export"
 RUN_INFO = "run.json"
@@ -30,7 +44,7 @@ def write_run_info(run_dir: Path, **info) -> None:
     path = run_dir / RUN_INFO
     data = read_run_info(run_dir)
     data.update(info, updated=time.strftime("%Y-%m-%dT%H:%M:%S"))
-    tmp = path.with_suffix(".json.tmp")
+    tmp = path.with_suffix(f".json.{os.getpid()}.tmp")
     tmp.write_text(json.dumps(data, indent=2))
     tmp.replace(path)
 
@@ -84,15 +98,79 @@ def resolve_init_from(init_from: str | None, output_root: Path, previous: str | 
     raise FileNotFoundError(f"init_from={init_from}: not a run directory (with {EXPORT_DIR}/) or an export directory")
 
 
+class CorruptCheckpointError(ValueError):
+    """A checkpoint to resume from cannot be read and no intact one is beside it; the message names it."""
+
+
+def checkpoint_problem(path: Path) -> str | None:
+    """Why ``path`` cannot be a Lightning checkpoint (None: intact).
+
+    A Lightning checkpoint is a torch zip archive; a truncated file has lost its central directory, and
+    damaged bytes fail their CRC32 (every member is read once).
+    """
+    try:
+        with zipfile.ZipFile(path) as archive:
+            bad = archive.testzip()
+    except (zipfile.BadZipFile, OSError, EOFError) as err:
+        return f"not a readable torch zip archive ({err})"
+    return f"member {bad} fails its CRC check" if bad is not None else None
+
+
+def has_checkpoints(run_dir: Path) -> bool:
+    """Whether ``run_dir/checkpoints`` holds any ``.ckpt`` (an interrupted run to continue)."""
+    ckpt_dir = Path(run_dir) / "checkpoints"
+    return ckpt_dir.is_dir() and any(ckpt_dir.glob("*.ckpt"))
+
+
 def resume_checkpoint(resume: str | None) -> Path | None:
-    """``resume=RUN_DIR`` -> ``RUN_DIR/checkpoints/last.ckpt`` (a ``.ckpt`` path is taken as is)."""
+    """``resume=RUN_DIR`` -> ``RUN_DIR/checkpoints/last.ckpt`` (a ``.ckpt`` path is taken as is).
+
+    A corrupt ``last.ckpt`` (truncated, damaged) falls back to the newest intact ``*.ckpt`` beside it, with a
+    warning naming both; :class:`CorruptCheckpointError` (naming the file) when none is intact.
+    """
     if resume in (None, "", "none", "null"):
         return None
     path = Path(resume)
-    if path.suffix == ".ckpt":
-        ckpt = path
-    else:
-        ckpt = path / "checkpoints" / "last.ckpt"
-    if not ckpt.is_file():
+    ckpt = path if path.suffix == ".ckpt" else path / "checkpoints" / "last.ckpt"
+    others = sorted((p for p in ckpt.parent.glob("*.ckpt") if p != ckpt), key=lambda p: p.stat().st_mtime,
+                    reverse=True) if ckpt.parent.is_dir() else []
+    if not ckpt.is_file() and not (path.suffix != ".ckpt" and others):
         raise FileNotFoundError(f"resume={resume}: expected a checkpoint at {ckpt}")
-    return ckpt
+    problem = checkpoint_problem(ckpt) if ckpt.is_file() else "missing"
+    if problem is None:
+        return ckpt
+    for other in others:
+        if checkpoint_problem(other) is None:
+            log.warning("resume: %s is unusable (%s); resuming from the newest intact checkpoint %s",
+                        ckpt, problem, other)
+            return other
+    raise CorruptCheckpointError(f"resume={resume}: {ckpt} is corrupt ({problem}) and no intact checkpoint "
+                                 f"is beside it in {ckpt.parent}")
+
+
+def failure_reason(err: BaseException) -> str:
+    """One line for ``run.json``: the exception's type and the first line of its message (at most 500 chars)."""
+    text = str(err).strip().splitlines()
+    return f"{type(err).__name__}: {text[0] if text else ''}"[:500]
+
+
+def previous_launch_note(info: dict) -> str | None:
+    """What an earlier launch into the same run directory left behind, for the next launch's log (or None)."""
+    status = info.get("status")
+    if status == "failed":
+        return f"the previous launch failed at step {info.get('global_step', '?')}: {info.get('reason', 'no reason')}"
+    if status == "running":
+        return "the previous launch ended without a status (killed?); run.json still said running"
+    if status == "preempted":
+        return f"the previous launch was preempted at step {info.get('global_step', '?')}"
+    return None
+
+
+def discard_unstarted_run_dir(run_dir: Path) -> bool:
+    """Remove ``run_dir`` if it holds only what Hydra writes before a run starts (no ``run.json``, no
+    checkpoints): a launch that stopped at a bad value leaves nothing behind. Returns whether it was removed."""
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir() or any(p.name not in HYDRA_FILES for p in run_dir.iterdir()):
+        return False
+    shutil.rmtree(run_dir, ignore_errors=True)
+    return True

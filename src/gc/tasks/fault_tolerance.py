@@ -1,10 +1,12 @@
 """Fault tolerance: a checkpoint on preemption (SIGTERM) and RNG state inside every checkpoint.
 
-Lightning turns SIGTERM into ``SIGTERMException`` at the next batch boundary (on every rank); on SLURM its
-``SLURMEnvironment(auto_requeue=True)`` handles SIGUSR1 (save + requeue). :class:`PreemptionCheckpoint`
-writes ``last.ckpt`` when that exception arrives, so ``resume=RUN_DIR`` continues from the same global step,
-optimiser and scheduler state. :class:`RNGStateCheckpoint` stores and restores the Python, NumPy and torch
-RNG states so a resumed run draws the same random numbers it would have drawn.
+Lightning's own signal handling turns SIGTERM into ``SIGTERMException`` at the next batch boundary (on every
+rank); on SLURM, ``SLURMEnvironment(auto_requeue=True)`` (``trainer=ddp_multinode``) handles the requeue
+signal (save + ``scontrol requeue``). :class:`PreemptionCheckpoint` is Lightning's ``OnExceptionCheckpoint``
+restricted to that exception: it writes ``last.ckpt``, so ``resume=RUN_DIR`` continues from the same global
+step, optimiser and scheduler state. Outside SLURM it re-raises SIGUSR1 (a common "about to be preempted"
+signal) as SIGTERM, so Lightning's handler sees it. :class:`RNGStateCheckpoint` stores and restores the
+Python, NumPy and torch RNG states so a resumed run draws the same random numbers it would have drawn.
 """
 
 from __future__ import annotations
@@ -17,6 +19,8 @@ from pathlib import Path
 import lightning as L
 import numpy as np
 import torch
+from lightning.pytorch.callbacks import OnExceptionCheckpoint
+from lightning.pytorch.plugins.environments import SLURMEnvironment
 from lightning.pytorch.utilities.exceptions import SIGTERMException
 
 log = logging.getLogger(__name__)
@@ -24,28 +28,30 @@ log = logging.getLogger(__name__)
 __all__ = ["PreemptionCheckpoint", "RNGStateCheckpoint"]
 
 
-class PreemptionCheckpoint(L.Callback):
-    """On SIGTERM (or SIGUSR1 outside SLURM) save ``<dirpath>/last.ckpt`` and stop cleanly."""
+def _sigusr1_as_sigterm(signum, frame) -> None:
+    signal.raise_signal(signal.SIGTERM)
+
+
+class PreemptionCheckpoint(OnExceptionCheckpoint):
+    """On SIGTERM (or SIGUSR1 outside SLURM) save ``<dirpath>/<filename>`` and stop cleanly; other
+    exceptions write nothing (a crashed step is no state to resume from)."""
 
     def __init__(self, dirpath: str, filename: str = "last.ckpt", handle_sigusr1: bool = True) -> None:
-        self.path = Path(dirpath) / filename
+        super().__init__(dirpath=dirpath, filename=Path(filename).stem)
+        self.path = Path(self.ckpt_path)
         self.handle_sigusr1 = handle_sigusr1
 
     def setup(self, trainer: L.Trainer, pl_module: L.LightningModule, stage: str) -> None:
-        on_slurm = type(getattr(trainer.strategy, "cluster_environment", None)).__name__ == "SLURMEnvironment"
+        on_slurm = isinstance(getattr(trainer.strategy, "cluster_environment", None), SLURMEnvironment)
         if self.handle_sigusr1 and not on_slurm and hasattr(signal, "SIGUSR1"):
-            # treat SIGUSR1 (a common "about to be preempted" signal) like SIGTERM
-            def forward(signum, frame):
-                trainer._signal_connector._sigterm_notifier_fn(signum, frame)
-
             try:
-                signal.signal(signal.SIGUSR1, forward)
+                signal.signal(signal.SIGUSR1, _sigusr1_as_sigterm)
             except ValueError:  # not the main thread
                 log.warning("PreemptionCheckpoint: cannot install a SIGUSR1 handler outside the main thread")
 
     def on_exception(self, trainer: L.Trainer, pl_module: L.LightningModule, exception: BaseException) -> None:
         if isinstance(exception, SIGTERMException):
-            trainer.save_checkpoint(str(self.path))
+            super().on_exception(trainer, pl_module, exception)
             log.warning("Preempted at global step %d: checkpoint written to %s", trainer.global_step, self.path)
 
 

@@ -1,33 +1,44 @@
-"""Training monitors shared by every stage: batch sizes (once) and device memory.
+"""Training monitors shared by every stage: the batch plan line (once) and what Lightning's monitors count.
 
-Loss terms, lr, grad norm and frames/s are logged by :class:`gcrafter.tasks.task_base.TrainTask` itself.
+Throughput is Lightning's ``ThroughputMonitor`` (``conf/callbacks/default.yaml``) with :func:`clips_in_batch`
+as its samples and :func:`frames_in_batch` as its items, so ``train/device/items_per_sec`` is frames per
+second; device memory is Lightning's ``DeviceStatsMonitor``; the learning rate is ``LearningRateMonitor``
+(``train/lr``).
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from typing import Any
+
 import lightning as L
-import torch
 
-__all__ = ["TrainingMonitor"]
+__all__ = ["BatchPlanLine", "clips_in_batch", "frames_in_batch"]
 
 
-class TrainingMonitor(L.Callback):
-    """Log ``train/batch_per_device`` and ``train/global_batch`` at start; ``train/gpu_mem_gb`` on GPU."""
+def clips_in_batch(batch: Any) -> int:
+    """Clips (samples) in a training batch: ``rgb`` is ``[B, T, 3, H, W]``."""
+    rgb = batch.get("rgb") if isinstance(batch, Mapping) else None
+    return int(rgb.shape[0]) if rgb is not None else 1
 
-    def __init__(self, log_every_n_steps: int = 10) -> None:
-        self.every = max(1, log_every_n_steps)
+
+def frames_in_batch(batch: Any) -> int:
+    """Frames in a training batch: ``B x T`` of ``rgb [B, T, 3, H, W]``."""
+    rgb = batch.get("rgb") if isinstance(batch, Mapping) else None
+    return int(rgb.shape[0] * rgb.shape[1]) if rgb is not None else 1
+
+
+class BatchPlanLine(L.Callback):
+    """Print ``batch: P per device x D devices x A accumulation = G global`` at start and log
+    ``train/batch_per_device`` and ``train/global_batch`` (from the DataModule's per-device batch and the
+    trainer's world size and accumulation, i.e. what really runs)."""
 
     def on_train_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         per_device = getattr(trainer.datamodule, "batch_size", None)
         if per_device is None:
             return
-        factor = trainer.world_size * trainer.accumulate_grad_batches
+        global_batch = per_device * trainer.world_size * trainer.accumulate_grad_batches
         pl_module.print(f"batch: {per_device} per device x {trainer.world_size} devices x "
-                        f"{trainer.accumulate_grad_batches} accumulation = {per_device * factor} global")
+                        f"{trainer.accumulate_grad_batches} accumulation = {global_batch} global")
         for lg in trainer.loggers:
-            lg.log_metrics({"train/batch_per_device": per_device, "train/global_batch": per_device * factor}, 0)
-
-    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
-        if pl_module.device.type == "cuda" and (trainer.global_step + 1) % self.every == 0:
-            mem = torch.cuda.max_memory_allocated(pl_module.device) / 2**30
-            pl_module.log("train/gpu_mem_gb", mem, on_step=True, on_epoch=False, rank_zero_only=True)
+            lg.log_metrics({"train/batch_per_device": per_device, "train/global_batch": global_batch}, 0)

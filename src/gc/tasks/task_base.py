@@ -1,8 +1,9 @@
 """Shared LightningModule plumbing: optimiser from ``_partial_`` factories, bad-batch guard, step logging.
 
 Subclasses implement ``trainable_parameters()`` and call :meth:`TrainTask.guard_loss` on their loss. Logged:
-``train/grad_norm`` (before clipping), ``train/lr``, ``train/frames_per_s``, ``train/skipped_batches`` and
-``train/data_skipped`` (corrupt samples the loader skipped, summed over this rank's DataLoader workers).
+``train/grad_norm`` (before clipping), ``train/skipped_batches`` and ``train/data_skipped`` (corrupt samples
+the loader skipped, summed over this rank's DataLoader workers). The learning rate (``train/lr``, the
+scheduler's name), throughput and device memory come from Lightning's monitors (``conf/callbacks``).
 """
 
 from __future__ import annotations
@@ -10,7 +11,6 @@ from __future__ import annotations
 import functools
 import logging
 import math
-import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
@@ -54,8 +54,6 @@ class TrainTask(L.LightningModule):
         self.scheduler_factory = scheduler
         self.max_skipped_batches = int(max_skipped_batches)
         self.skipped_batches = 0
-        self._step_started = 0.0
-        self._step_frames = 0
         self._loss_skipped = False
         self._data_skipped: dict[int, int] = {}  # DataLoader worker id -> its running count of skipped samples
 
@@ -76,7 +74,8 @@ class TrainTask(L.LightningModule):
         if self.scheduler_factory is None:
             return optimizer
         scheduler = self.scheduler_factory(optimizer=optimizer)
-        return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "step"}}
+        # the name is what LearningRateMonitor logs the learning rate as
+        return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "step", "name": "train/lr"}}
 
     # -- bad batches ------------------------------------------------------------------------------------
 
@@ -116,16 +115,12 @@ class TrainTask(L.LightningModule):
                     p.grad = None  # optimisers skip parameters without a gradient: no update this step
             return
         self.log("train/grad_norm", norm, on_step=True, prog_bar=False)
-        self.log("train/lr", optimizer.param_groups[0]["lr"], on_step=True)
         self.log("train/skipped_batches", float(self.skipped_batches), on_step=True)
 
-    # -- throughput -------------------------------------------------------------------------------------
+    # -- data counters ----------------------------------------------------------------------------------
 
     def on_train_batch_start(self, batch: Any, batch_idx: int) -> None:
-        self._step_started = time.perf_counter()
         self._loss_skipped = False
-        rgb = batch.get("rgb") if isinstance(batch, Mapping) else None
-        self._step_frames = int(rgb.shape[0] * rgb.shape[1]) if rgb is not None else 0
         skipped = batch.get("data_skipped") if isinstance(batch, Mapping) else None
         if skipped is not None:
             before = sum(self._data_skipped.values())
@@ -135,11 +130,6 @@ class TrainTask(L.LightningModule):
             if total > before:
                 log.warning("the training loader has skipped %d corrupt samples so far (this rank's workers)", total)
             self.log("train/data_skipped", float(total), on_step=True)
-
-    def on_train_batch_end(self, outputs: Any, batch: Any, batch_idx: int) -> None:
-        elapsed = time.perf_counter() - self._step_started
-        if self._step_frames and elapsed > 0:
-            self.log("train/frames_per_s", self._step_frames / elapsed, on_step=True)
 
     # -- checkpoint state -------------------------------------------------------------------------------
 

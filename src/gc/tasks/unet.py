@@ -27,6 +27,7 @@ from gcrafter.models.priors import prior_name
 from gcrafter.models.unet import temporal_parameters
 from gcrafter.tasks.visualize import first_clip_visuals
 
+from .step_rng import training_generator
 from .task_base import TrainTask, describe_factory, plain
 from .unet_build import (
     PMAP_VAE_DIR,
@@ -207,7 +208,8 @@ class UNetTask(TrainTask):
 
     def training_step(self, batch: dict, batch_idx: int):
         _, inputs = self.encode(batch)
-        loss, metrics = self.loss(inputs, "train")
+        # sigma and noise from a generator seeded by (seed, rank, step): ranks differ, resumes draw the same
+        loss, metrics = self.loss(inputs, "train", generator=training_generator(self, batch_idx, inputs.target.device))
         B = int(inputs.target.shape[0])
         self.log("train/loss", metrics.pop("train/loss"), on_step=True, prog_bar=True, batch_size=B)
         self.log_dict(metrics, on_step=True, batch_size=B)
