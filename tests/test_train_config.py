@@ -65,9 +65,10 @@ def test_trainer_configs_switch_only_the_engine(trainer, preset, tmp_path):
     if trainer in ("ddp", "ddp_multinode", "fsdp"):
         built = instantiate(strategy)
         assert isinstance(built, FSDPStrategy if trainer == "fsdp" else DDPStrategy)
-        assert cfg.trainer.precision == "bf16-mixed"
     else:
         assert strategy == "auto"
+    assert cfg.trainer.precision is None  # the stage's default: bf16-mixed for the UNet on GPUs, 32-true on the CPU
+    assert cfg.stage.precision == "bf16-mixed"
     if trainer == "ddp_multinode":
         (plugin,) = [instantiate(p) for p in cfg.trainer.plugins]
         assert isinstance(plugin, SLURMEnvironment) and plugin.auto_requeue
@@ -104,3 +105,32 @@ def test_cli_without_experiment_fails_cleanly(tmp_path):
     )
     assert proc.returncode != 0
     assert "+experiment=" in proc.stderr + proc.stdout
+
+
+@pytest.mark.parametrize("preset", ["full", "quickstart"])
+def test_global_batch_and_precision_per_stage(preset, tmp_path):
+    """stage.batch_size is the paper's global batch; the per-device caps and the GPU precision are the stage's."""
+    from gcrafter.batch_plan import plan_batch
+
+    paper = {"vae_stage1": (64, "32-true"), "vae_stage2": (8, "32-true"), "unet_stage1": (8, "bf16-mixed"),
+             "unet_stage2": (8, "bf16-mixed")}
+    for experiment, (global_batch, precision) in paper.items():
+        cfg = compose_train([f"+experiment={experiment}", f"preset={preset}", f"paths.root_dir={tmp_path}"])
+        assert cfg.stage.batch_size == global_batch and cfg.stage.precision == precision
+        if preset == "full":
+            assert cfg.data.batch_size == global_batch
+            for devices in (1, 8, 16):  # the docs' commands: one GPU, one node, two nodes
+                if global_batch % devices == 0:
+                    plan = plan_batch(cfg.data.batch_size, devices, cfg.batch.max_per_device)
+                    assert plan.global_batch == global_batch and plan.per_device <= cfg.stage.max_per_device
+        else:
+            assert cfg.data.batch_size == cfg.stage.quickstart.batch_size
+
+
+def test_unet_quickstart_learning_rate_is_the_presets():
+    full = compose_train(["+experiment=unet_stage1"])
+    quick = compose_train(["+experiment=unet_stage1", "preset=quickstart"])
+    assert full.model.optimizer.lr == 1e-5  # the paper's
+    assert quick.model.optimizer.lr == quick.stage.lr.quickstart > full.model.optimizer.lr
+    vae = compose_train(["+experiment=vae_stage1", "preset=quickstart"])
+    assert vae.model.optimizer.lr == 1e-4

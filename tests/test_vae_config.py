@@ -95,7 +95,7 @@ def test_short_quickstart_chain_finds_stage1_automatically(shards, tmp_path):
     """Stage 1 for 2 steps, then stage 2 with init_from=auto: the newest finished quickstart vae_stage1 run."""
     s1_dir = tmp_path / "outputs" / "vae_stage1" / "run"
     m1 = train(compose_vae(["+experiment=vae_stage1", *_short(tmp_path, shards, 2, f"paths.run_dir={s1_dir}")], False))
-    assert {"val/rel_p", "val/rel_p_first", "train/grad_norm", "train/lr", "train/frames_per_s"} <= set(m1)
+    assert {"val/rel_p", "val/rel_p_first", "train/grad_norm"} <= set(m1)  # lr, frames/s: Lightning's monitors
     assert json.loads((s1_dir / "run.json").read_text())["status"] == "finished"
     ckpt = torch.load(s1_dir / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=False)
     assert not any(k.startswith("svd_vae.") for k in ckpt["state_dict"])  # the frozen SVD VAE is not stored
