@@ -14,6 +14,7 @@ import hydra
 import lightning as L
 import torch
 from hydra.core.hydra_config import HydraConfig
+from hydra.errors import InstantiationException
 from hydra.utils import instantiate
 from lightning.pytorch.utilities import rank_zero_only
 from omegaconf import DictConfig, OmegaConf, open_dict
@@ -92,8 +93,8 @@ def train(cfg: DictConfig) -> dict:
             write_run_info(run_dir, status="failed", reason=failure_reason(err))
         elif first_rank:  # nothing started: no empty run directory is left behind
             discard_unstarted_run_dir(run_dir)
-        if isinstance(err, (ValueError, FileNotFoundError)) and not isinstance(err, ConfigError):
-            raise ConfigError(str(err)) from err  # a bad value or a missing file: reported in one line
+        if isinstance(err, (ValueError, FileNotFoundError, InstantiationException)) and not isinstance(err, ConfigError):
+            raise ConfigError(" ".join(str(err).split())) from err  # a bad value or a missing file: one line
         raise
     if first_rank:
         OmegaConf.save(cfg, run_dir / "config.yaml", resolve=True)

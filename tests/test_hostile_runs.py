@@ -4,6 +4,7 @@ failed and preempted runs, no empty run directory."""
 from __future__ import annotations
 
 import logging
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -153,3 +154,52 @@ def test_bf16_on_the_cpu_stops_in_one_line_and_leaves_no_run_directory(tmp_path)
     last = proc.stderr.strip().splitlines()[-1]
     assert "trainer.precision=bf16-mixed" in last and "CPU" in last
     assert not run_dir.exists()
+
+
+# -- through train.py (slow) ---------------------------------------------------------------------------------
+
+def _train_py(tmp_path: Path, shards: str, run_dir: Path, *extra: str) -> subprocess.CompletedProcess:
+    cmd = [sys.executable, str(ROOT / "train.py"), "+experiment=vae_stage1", "preset=quickstart",
+           f"paths.root_dir={tmp_path}", f"paths.data_dir={shards}", "data.resolution=null", "data.num_workers=0",
+           "data.val_clips=1", "data.random_resize=[1.0,1.0]", "stage.quickstart.batch_size=1",
+           "stage.quickstart.max_steps=4", "stage.quickstart.val_every=2", "trainer.limit_val_batches=1",
+           "trainer.enable_model_summary=false", "callbacks.progress.refresh_rate=0", f"hydra.run.dir={run_dir}",
+           *extra]
+    env = {**os.environ, "PYTHONUNBUFFERED": "1", "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
+    return subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=1200, env=env)
+
+
+@pytest.mark.slow
+def test_train_py_checkpoint_recovery(tmp_path):
+    """SIGTERM on the last step, then resume: final validation, checkpoint and export. A truncated last.ckpt:
+    resume falls back to the newest intact checkpoint (named in the log); none intact: one line naming it."""
+    from tests.vae_fixtures import build_tiny_shards
+
+    shards = build_tiny_shards(tmp_path / "shards")
+    run = tmp_path / "run"
+    sigterm = ["+callbacks.sigterm_at._target_=tests.run_fixtures.SigtermAt", "+callbacks.sigterm_at.step=4"]
+    first = _train_py(tmp_path, shards, run, *sigterm)
+    assert first.returncode == PREEMPTED_EXIT, first.stderr[-3000:]
+    assert read_run_info(run)["status"] == "preempted" and not (run / "export").exists()
+    resumed = _train_py(tmp_path, shards, run)  # into its own directory: resumes by itself
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    info = read_run_info(run)
+    assert info["status"] == "finished" and info["global_step"] == 4 and "val/rel_p" in info["metrics"]
+    assert (run / "export" / "point_map_vae" / "config.json").is_file()
+    assert "previous launch was preempted" in resumed.stderr
+
+    last = run / "checkpoints" / "last.ckpt"
+    intact = sorted((run / "checkpoints").glob("step*.ckpt"), key=lambda p: p.stat().st_mtime)[-1]
+    last.write_bytes(last.read_bytes()[:1000])
+    (run / "run.json").unlink()  # a fresh launch into the directory (e.g. a requeued job)
+    again = _train_py(tmp_path, shards, run, "stage.quickstart.max_steps=6")
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert f"resuming from the newest intact checkpoint {intact}" in again.stderr
+    assert read_run_info(run)["global_step"] == 6
+
+    for ckpt in (run / "checkpoints").glob("*.ckpt"):
+        ckpt.write_bytes(ckpt.read_bytes()[:1000])
+    broken = _train_py(tmp_path, shards, run, "stage.quickstart.max_steps=8")
+    assert broken.returncode == 2 and "Traceback" not in broken.stderr
+    assert str(last) in broken.stderr.strip().splitlines()[-1]
+    assert read_run_info(run)["status"] == "failed"
