@@ -22,7 +22,11 @@ stage:
 model:
   optimizer:
     lr: ${stage.lr.${preset_name}}
+trainer:
+  num_sanity_val_steps: -1     # a full validation before training: val/rel_p_first is the starting point
 callbacks:
+  first_val:
+    _target_: gcrafter.tasks.monitoring.FirstValidation
   visuals:                      # grids + point cloud (+ a disparity video when moviepy is installed)
     _target_: gcrafter.tasks.unet_visuals.UNetVisualizer
     every_n_steps: ${trainer.val_check_interval}

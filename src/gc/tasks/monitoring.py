@@ -13,7 +13,7 @@ from typing import Any
 
 import lightning as L
 
-__all__ = ["BatchPlanLine", "clips_in_batch", "frames_in_batch"]
+__all__ = ["BatchPlanLine", "FirstValidation", "clips_in_batch", "frames_in_batch"]
 
 
 def clips_in_batch(batch: Any) -> int:
@@ -42,3 +42,29 @@ class BatchPlanLine(L.Callback):
                         f"{trainer.accumulate_grad_batches} accumulation = {global_batch} global")
         for lg in trainer.loggers:
             lg.log_metrics({"train/batch_per_device": per_device, "train/global_batch": global_batch}, 0)
+
+
+class FirstValidation(L.Callback):
+    """Keep the sanity-check validation's ``metric`` (a full validation before training, with
+    ``trainer.num_sanity_val_steps=-1``) and log it as ``<metric>_first`` beside every later validation, so
+    ``run.json`` holds the starting point next to the final value."""
+
+    def __init__(self, metric: str = "val/rel_p") -> None:
+        self.metric = metric
+        self.first: float | None = None
+
+    def on_sanity_check_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        value = trainer.callback_metrics.get(self.metric)
+        if value is not None and self.first is None:
+            self.first = float(value)
+            pl_module.print(f"{self.metric}: {self.first:.4f} before training")
+
+    def on_validation_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        if self.first is not None and not trainer.sanity_checking:
+            pl_module.log(f"{self.metric}_first", self.first)
+
+    def state_dict(self) -> dict:
+        return {"first": self.first}
+
+    def load_state_dict(self, state_dict: dict) -> None:
+        self.first = state_dict.get("first")
