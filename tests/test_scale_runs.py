@@ -49,11 +49,12 @@ def _info(run_dir: Path) -> dict:
 def test_ddp_two_cpu_processes(shards, tmp_path):
     run_dir = tmp_path / "ddp_run"
     proc = _run(_cmd(tmp_path, shards, 4, "trainer=ddp", "trainer.accelerator=cpu", "trainer.devices=2",
-                     "trainer.precision=32-true", f"hydra.run.dir={run_dir}"), tmp_path)
+                     "stage.quickstart.batch_size=2", f"hydra.run.dir={run_dir}"), tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]
     info = _info(run_dir)
-    assert info["status"] == "finished" and info["global_step"] == 4
-    assert "2 devices" in proc.stdout + proc.stderr  # the global batch line counts both ranks
+    assert info["status"] == "finished" and info["global_step"] == 4 and info["precision"] == "32-true"
+    # the global batch is the configured one: split over both ranks
+    assert "batch: 1 per device x 2 devices x 1 accumulation = 2 global" in proc.stdout + proc.stderr
 
 
 def test_sigterm_then_resume_reaches_the_same_final_step(shards, tmp_path):
