@@ -186,7 +186,7 @@ def test_train_py_checkpoint_recovery(tmp_path):
     info = read_run_info(run)
     assert info["status"] == "finished" and info["global_step"] == 4 and "val/rel_p" in info["metrics"]
     assert (run / "export" / "point_map_vae" / "config.json").is_file()
-    assert "previous launch was preempted" in resumed.stderr
+    assert "previous launch was preempted" in resumed.stdout + resumed.stderr
 
     last = run / "checkpoints" / "last.ckpt"
     intact = sorted((run / "checkpoints").glob("step*.ckpt"), key=lambda p: p.stat().st_mtime)[-1]
@@ -194,7 +194,7 @@ def test_train_py_checkpoint_recovery(tmp_path):
     (run / "run.json").unlink()  # a fresh launch into the directory (e.g. a requeued job)
     again = _train_py(tmp_path, shards, run, "stage.quickstart.max_steps=6")
     assert again.returncode == 0, again.stderr[-3000:]
-    assert f"resuming from the newest intact checkpoint {intact}" in again.stderr
+    assert f"resuming from the newest intact checkpoint {intact}" in again.stdout + again.stderr
     assert read_run_info(run)["global_step"] == 6
 
     for ckpt in (run / "checkpoints").glob("*.ckpt"):
