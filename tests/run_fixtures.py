@@ -69,3 +69,16 @@ class SigtermAt(L.Callback):
     def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
         if trainer.global_step == self.step:
             os.kill(os.getpid(), signal.SIGTERM)
+
+
+class SigtermKillsWorkersAt(L.Callback):
+    """A job-wide SIGTERM at ``step``: this process gets the signal, and a DataLoader worker dying of the same
+    signal surfaces as the ``RuntimeError`` torch raises for it."""
+
+    def __init__(self, step: int) -> None:
+        self.step = step
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
+        if trainer.global_step == self.step:
+            os.kill(os.getpid(), signal.SIGTERM)
+            raise RuntimeError("DataLoader worker (pid 12345) is killed by signal: Terminated.")

@@ -24,7 +24,7 @@ from gcrafter.runs import (
     resume_checkpoint,
 )
 from gcrafter.tasks.fault_tolerance import PreemptionCheckpoint
-from tests.run_fixtures import FailAt, SigtermAt, ValidatedBoring
+from tests.run_fixtures import FailAt, SigtermAt, SigtermKillsWorkersAt, ValidatedBoring
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -129,6 +129,18 @@ def test_sigterm_on_the_last_step_still_validates_checkpoints_and_exports_on_res
     assert info["status"] == "finished" and info["global_step"] == 4 and "val/rel_p" in info["metrics"]
     assert (run / "export" / "weights.pt").is_file()
     assert (ckpt_dir / "last.ckpt").stat().st_mtime_ns > before  # and a final checkpoint
+
+
+def test_a_job_wide_sigterm_that_kills_the_loader_workers_is_a_preemption(tmp_path):
+    run = tmp_path / "run"
+    ckpt_dir = run / "checkpoints"
+    with pytest.raises(SystemExit) as stop:
+        fit_stage(_trainer(run, 6, PreemptionCheckpoint(str(ckpt_dir)), SigtermKillsWorkersAt(3)), ValidatedBoring(),
+                  None, run)
+    assert stop.value.code == PREEMPTED_EXIT
+    info = read_run_info(run)
+    assert info["status"] == "preempted" and "killed by signal" in info["reason"]
+    assert torch.load(ckpt_dir / "last.ckpt", weights_only=False)["global_step"] == 3
 
 
 def test_an_unstarted_run_directory_is_removed_but_a_started_one_is_kept(tmp_path):

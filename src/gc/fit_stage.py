@@ -39,12 +39,15 @@ def fit_stage(trainer: L.Trainer, task: L.LightningModule, datamodule: L.Lightni
             log.info("no validation at the final step %d: validating now", trainer.global_step)
             trainer.validate(task, datamodule=datamodule, verbose=False)
             trainer.save_checkpoint(str(run_dir / "checkpoints" / "last.ckpt"))
-    except SIGTERMException:  # PreemptionCheckpoint has written checkpoints/last.ckpt
-        if trainer.is_global_zero:
-            write_run_info(run_dir, status="preempted", global_step=trainer.global_step)
-        log.warning("Preempted at step %d; continue with resume=%s", trainer.global_step, run_dir)
-        raise SystemExit(PREEMPTED_EXIT) from None
     except BaseException as err:
+        # SIGTERM, or an error it caused: a scheduler signals the whole job, so DataLoader workers can die of
+        # the same SIGTERM before the next batch boundary. PreemptionCheckpoint has written last.ckpt.
+        if isinstance(err, SIGTERMException) or trainer.received_sigterm:
+            if trainer.is_global_zero:
+                write_run_info(run_dir, status="preempted", global_step=trainer.global_step,
+                               reason=None if isinstance(err, SIGTERMException) else failure_reason(err))
+            log.warning("Preempted at step %d; continue with resume=%s", trainer.global_step, run_dir)
+            raise SystemExit(PREEMPTED_EXIT) from None
         if trainer.is_global_zero:
             write_run_info(run_dir, status="failed", reason=failure_reason(err), global_step=trainer.global_step,
                            failed_at=time.time())

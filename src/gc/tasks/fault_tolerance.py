@@ -33,7 +33,8 @@ def _sigusr1_as_sigterm(signum, frame) -> None:
 
 
 class PreemptionCheckpoint(OnExceptionCheckpoint):
-    """On SIGTERM (or SIGUSR1 outside SLURM) save ``<dirpath>/<filename>`` and stop cleanly; other
+    """On SIGTERM (or SIGUSR1 outside SLURM) save ``<dirpath>/<filename>`` and stop cleanly, also when the
+    signal's first effect is another exception (DataLoader workers killed by the same signal); other
     exceptions write nothing (a crashed step is no state to resume from)."""
 
     def __init__(self, dirpath: str, filename: str = "last.ckpt", handle_sigusr1: bool = True) -> None:
@@ -50,7 +51,8 @@ class PreemptionCheckpoint(OnExceptionCheckpoint):
                 log.warning("PreemptionCheckpoint: cannot install a SIGUSR1 handler outside the main thread")
 
     def on_exception(self, trainer: L.Trainer, pl_module: L.LightningModule, exception: BaseException) -> None:
-        if isinstance(exception, SIGTERMException):
+        # also an error the signal caused (DataLoader workers killed by the same job-wide SIGTERM)
+        if isinstance(exception, SIGTERMException) or trainer.received_sigterm:
             super().on_exception(trainer, pl_module, exception)
             log.warning("Preempted at global step %d: checkpoint written to %s", trainer.global_step, self.path)
 
