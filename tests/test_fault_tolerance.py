@@ -45,3 +45,16 @@ def test_rng_state_round_trip():
     assert random.random() == expected[0]
     torch.testing.assert_close(torch.rand(3), expected[1])
     np.testing.assert_array_equal(np.random.rand(2), expected[2])
+
+
+def test_model_checkpoint_still_writes_last_ckpt_beside_the_preemption_callback(tmp_path):
+    from lightning.pytorch.callbacks import ModelCheckpoint
+
+    ckpt_dir = tmp_path / "checkpoints"
+    keep = ModelCheckpoint(dirpath=ckpt_dir, filename="step{step:07d}", auto_insert_metric_name=False,
+                           save_last=True, every_n_train_steps=2)
+    trainer = L.Trainer(default_root_dir=tmp_path, max_steps=4, accelerator="cpu", logger=False,
+                        enable_progress_bar=False, enable_model_summary=False, limit_val_batches=0,
+                        callbacks=[keep, PreemptionCheckpoint(str(ckpt_dir))])
+    trainer.fit(BoringModel())
+    assert (ckpt_dir / "last.ckpt").is_file()

@@ -22,6 +22,7 @@ from gcrafter.runs import (
     previous_launch_note,
     read_run_info,
     resume_checkpoint,
+    write_run_info,
 )
 from gcrafter.tasks.fault_tolerance import PreemptionCheckpoint
 from tests.run_fixtures import FailAt, SigtermAt, SigtermKillsWorkersAt, ValidatedBoring
@@ -211,6 +212,7 @@ def test_train_py_checkpoint_recovery(tmp_path):
 
     for ckpt in (run / "checkpoints").glob("*.ckpt"):
         ckpt.write_bytes(ckpt.read_bytes()[:1000])
+    write_run_info(run, status="running")  # as a killed launch leaves it
     broken = _train_py(tmp_path, shards, run, "stage.quickstart.max_steps=8")
     assert broken.returncode == 2 and "Traceback" not in broken.stderr
     assert str(last) in broken.stderr.strip().splitlines()[-1]

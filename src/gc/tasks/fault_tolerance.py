@@ -2,9 +2,11 @@
 
 Lightning's own signal handling turns SIGTERM into ``SIGTERMException`` at the next batch boundary (on every
 rank); on SLURM, ``SLURMEnvironment(auto_requeue=True)`` (``trainer=ddp_multinode``) handles the requeue
-signal (save + ``scontrol requeue``). :class:`PreemptionCheckpoint` is Lightning's ``OnExceptionCheckpoint``
-restricted to that exception: it writes ``last.ckpt``, so ``resume=RUN_DIR`` continues from the same global
-step, optimiser and scheduler state. Outside SLURM it re-raises SIGUSR1 (a common "about to be preempted"
+signal (save + ``scontrol requeue``). :class:`PreemptionCheckpoint` reacts to that exception (or to
+``trainer.received_sigterm``, Lightning's public flag) in the ``on_exception`` hook: it writes ``last.ckpt``, so
+``resume=RUN_DIR`` continues from the same global step, optimiser and scheduler state. (Lightning's
+``OnExceptionCheckpoint`` would do the same, but as a second ``Checkpoint`` callback it stops
+``ModelCheckpoint(save_last=True)`` from writing ``last.ckpt`` in Lightning 2.6.) Outside SLURM it re-raises SIGUSR1 (a common "about to be preempted"
 signal) as SIGTERM, so Lightning's handler sees it. :class:`RNGStateCheckpoint` stores and restores the
 Python, NumPy and torch RNG states so a resumed run draws the same random numbers it would have drawn.
 """
@@ -19,7 +21,6 @@ from pathlib import Path
 import lightning as L
 import numpy as np
 import torch
-from lightning.pytorch.callbacks import OnExceptionCheckpoint
 from lightning.pytorch.plugins.environments import SLURMEnvironment
 from lightning.pytorch.utilities.exceptions import SIGTERMException
 
@@ -32,14 +33,13 @@ def _sigusr1_as_sigterm(signum, frame) -> None:
     signal.raise_signal(signal.SIGTERM)
 
 
-class PreemptionCheckpoint(OnExceptionCheckpoint):
+class PreemptionCheckpoint(L.Callback):
     """On SIGTERM (or SIGUSR1 outside SLURM) save ``<dirpath>/<filename>`` and stop cleanly, also when the
     signal's first effect is another exception (DataLoader workers killed by the same signal); other
     exceptions write nothing (a crashed step is no state to resume from)."""
 
     def __init__(self, dirpath: str, filename: str = "last.ckpt", handle_sigusr1: bool = True) -> None:
-        super().__init__(dirpath=dirpath, filename=Path(filename).stem)
-        self.path = Path(self.ckpt_path)
+        self.path = Path(dirpath) / filename
         self.handle_sigusr1 = handle_sigusr1
 
     def setup(self, trainer: L.Trainer, pl_module: L.LightningModule, stage: str) -> None:
@@ -53,7 +53,7 @@ class PreemptionCheckpoint(OnExceptionCheckpoint):
     def on_exception(self, trainer: L.Trainer, pl_module: L.LightningModule, exception: BaseException) -> None:
         # also an error the signal caused (DataLoader workers killed by the same job-wide SIGTERM)
         if isinstance(exception, SIGTERMException) or trainer.received_sigterm:
-            super().on_exception(trainer, pl_module, exception)
+            trainer.save_checkpoint(str(self.path))
             log.warning("Preempted at global step %d: checkpoint written to %s", trainer.global_step, self.path)
 
 
