@@ -31,7 +31,8 @@ def test_unet_experiments_compose(stage, preset, tmp_path):
     assert cfg.model._target_ == f"gcrafter.tasks.unet.UNetStage{stage}Task"
     assert cfg.stage.previous == ("vae_stage2" if stage == 1 else "unet_stage1")
     assert list(cfg.stage.frames) == ([1, 25] if stage == 1 else [1, 110])
-    assert cfg.stage.batch_size == 8 and cfg.model.optimizer.lr == 1e-5
+    # the paper's lr for the pretrained UNet; the quickstart preset's for the tiny random one
+    assert cfg.stage.batch_size == 8 and cfg.model.optimizer.lr == (1e-5 if preset == "full" else 1e-3)
     assert cfg.model.gradient_checkpointing is (stage == 2)
     assert cfg.prior.name == ("moge" if preset == "full" else "synthetic")
     assert (cfg.unet.tiny is not None) is (preset == "quickstart")
