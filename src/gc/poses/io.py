@@ -6,16 +6,17 @@ Every error names the file or key and what was expected, in one line.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from gcrafter.media.frames import VideoFileSource, check_images, image_files, read_frames, read_image
+
+from ..export.prediction import Prediction, PredictionError, read_prediction
 from .tracks import Tracks
 
 __all__ = [
-    "IMAGE_EXTS",
     "Prediction",
     "load_prediction",
     "load_frames",
@@ -27,116 +28,38 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
-
-
-@dataclass
-class Prediction:
-    """``point_map [T, H, W, 3]`` float32, ``mask [T, H, W]`` bool, optional ``K [T, 4]`` pixels."""
-
-    point_map: np.ndarray
-    mask: np.ndarray
-    K: np.ndarray | None
-    path: Path
-
-
-def _intrinsics_from_npz(z, T: int, H: int, W: int, path: Path) -> np.ndarray | None:
-    """``K [T, 4]`` from an ``intrinsics``/``K`` key ([4], [T, 4], [3, 3] or [T, 3, 3]) or a ``focal`` key."""
-    for key in ("intrinsics", "K"):
-        if key in z.files:
-            a = np.asarray(z[key], np.float64)
-            if a.shape in ((3, 3), (T, 3, 3)):
-                a = np.stack([a[..., 0, 0], a[..., 1, 1], a[..., 0, 2], a[..., 1, 2]], -1)
-            if a.shape == (4,):
-                a = np.broadcast_to(a, (T, 4))
-            if a.shape != (T, 4):
-                raise ValueError(f"{path}: key {key!r} has shape {a.shape}; expected [4], [{T}, 4], [3, 3] or [{T}, 3, 3]")
-            return np.array(a)
-    if "focal" in z.files:
-        f = np.asarray(z["focal"], np.float64).reshape(-1)
-        if f.size not in (1, T):
-            raise ValueError(f"{path}: key 'focal' has {f.size} values; expected 1 or {T} (one per frame)")
-        f = np.broadcast_to(f, (T,))
-        return np.stack([f, f, np.full(T, (W - 1) / 2.0), np.full(T, (H - 1) / 2.0)], -1)
-    return None
 
 
 def load_prediction(path: str | Path) -> Prediction:
-    """Read an inference result: ``point_map`` float [T, H, W, 3] and ``mask`` bool [T, H, W] (npz)."""
+    """Read an inference result: ``point_map`` float [T, H, W, 3] and ``mask`` bool [T, H, W] (npz).
+
+    ``mask`` comes back as the valid pixels: the file's mask (all pixels without one) where the point is
+    finite with positive depth. ``K [T, 4]`` from the file's ``intrinsics``/``K``/``focal`` keys, or None.
+    """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"prediction file not found: {path}")
-    try:
-        z = np.load(path, allow_pickle=False)
-    except Exception as e:  # noqa: BLE001 - any unreadable file gets the same one-line message
-        raise ValueError(f"{path}: not a readable .npz file ({e})") from e
-    if "point_map" not in z.files:
-        raise ValueError(f"{path}: missing key 'point_map' (expected float [T, H, W, 3]); keys are {sorted(z.files)}")
-    pm = np.asarray(z["point_map"], np.float32)
-    if pm.ndim == 3 and pm.shape[-1] == 3:
-        pm = pm[None]
-    if pm.ndim != 4 or pm.shape[-1] != 3:
-        raise ValueError(f"{path}: 'point_map' has shape {pm.shape}; expected [T, H, W, 3]")
-    T, H, W, _ = pm.shape
-    if "mask" in z.files:
-        mask = np.asarray(z["mask"]).astype(bool)
-        if mask.ndim == 2:
-            mask = mask[None]
-        if mask.shape != (T, H, W):
-            raise ValueError(f"{path}: 'mask' has shape {mask.shape}; expected [{T}, {H}, {W}] like 'point_map'")
-    else:
+    pred = read_prediction(path, kinds=("point_map",), single_frame=True, intrinsics=True)
+    pm = pred.point_map  # [T, H, W, 3] float32
+    if pred.mask is None:
         log.warning("%s: no 'mask' key; every pixel with finite positive depth is used", path)
-        mask = np.ones((T, H, W), bool)
-    mask &= np.isfinite(pm).all(-1) & (pm[..., 2] > 0)
-    if not mask.any():
-        raise ValueError(f"{path}: no valid pixel (mask empty or depth not positive)")
-    return Prediction(pm, mask, _intrinsics_from_npz(z, T, H, W, path), path)
+        pred.mask = np.ones(pm.shape[:3], bool)
+    pred.mask &= np.isfinite(pm).all(-1) & (pm[..., 2] > 0)
+    if not pred.mask.any():
+        raise PredictionError(f"{path}: no valid pixel (mask empty or depth not positive)")
+    return pred
 
 
-def _image_files(folder: Path) -> list[Path]:
-    files = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_EXTS)
-    if not files:
-        raise ValueError(f"{folder}: folder holds no images ({', '.join(IMAGE_EXTS)})")
-    return files
-
-
-def _read_video(path: Path) -> list[np.ndarray]:
-    cap = cv2.VideoCapture(str(path))
-    if not cap.isOpened():
-        raise ValueError(f"{path}: cannot open as a video (OpenCV)")
-    out = []
-    while True:
-        ok, frame = cap.read()
-        if not ok:
-            break
-        out.append(frame)
-    cap.release()
-    if not out:
-        raise ValueError(f"{path}: video has no readable frames")
-    return out
-
-
-def load_frames(path: str | Path) -> np.ndarray:
-    """RGB frames ``[T, H, W, 3]`` uint8 from a video file (OpenCV) or a folder of images (sorted names)."""
+def load_frames(path: str | Path, allow_short: bool = False, allow_corrupt: bool = False) -> np.ndarray:
+    """RGB frames ``[T, H, W, 3]`` uint8 from a video file or a folder of images (:mod:`gcrafter.media.frames`:
+    natural name order, a short video or an incomplete image refused unless allowed)."""
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"video not found: {path}")
-    if path.is_dir():
-        imgs = []
-        for p in _image_files(path):
-            im = cv2.imread(str(p), cv2.IMREAD_COLOR)
-            if im is None:
-                raise ValueError(f"{p}: unreadable image")
-            imgs.append(im)
-    else:
-        imgs = _read_video(path)
-    shapes = {im.shape for im in imgs}
-    if len(shapes) != 1:
-        raise ValueError(f"{path}: frames have different sizes {sorted(shapes)}")
-    return np.stack([cv2.cvtColor(im, cv2.COLOR_BGR2RGB) for im in imgs])
+    return read_frames(path, allow_short=allow_short, allow_corrupt=allow_corrupt)
 
 
-def load_masks(path: str | Path) -> np.ndarray:
+def load_masks(path: str | Path, allow_short: bool = False, allow_corrupt: bool = False) -> np.ndarray:
     """Dynamic-object masks ``[T, H, W]`` bool (True = moving) from a mask video, an image folder
     (non-zero / > 127 = dynamic) or an ``.npy``/``.npz`` array (key ``masks``, ``mask`` or the only key)."""
     path = Path(path)
@@ -156,14 +79,13 @@ def load_masks(path: str | Path) -> np.ndarray:
             raise ValueError(f"{path}: masks have shape {a.shape}; expected [T, H, W]")
         return a > (0.5 if a.dtype.kind == "f" else 0)
     if path.is_dir():
-        ims = []
-        for p in _image_files(path):
-            im = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE)
-            if im is None:
-                raise ValueError(f"{p}: unreadable mask image")
-            ims.append(im)
+        files = image_files(path)
+        check_images(files, allow_corrupt)
+        ims = [read_image(p, cv2.IMREAD_GRAYSCALE) for p in files]
     else:
-        ims = [cv2.cvtColor(f, cv2.COLOR_BGR2GRAY) for f in _read_video(path)]
+        video = VideoFileSource(path, allow_short=allow_short)
+        video.count()  # the header check
+        ims = [cv2.cvtColor(f, cv2.COLOR_RGB2GRAY) for f in video.uint8_frames()]
     shapes = {im.shape for im in ims}
     if len(shapes) != 1:
         raise ValueError(f"{path}: masks have different sizes {sorted(shapes)}")
