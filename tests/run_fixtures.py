@@ -11,7 +11,7 @@ import lightning as L
 import torch
 from lightning.pytorch.demos.boring_classes import BoringModel
 
-from gcrafter.losses import sample_log_normal_sigma
+from gcrafter.models.edm import sample_log_normal_sigma
 from gcrafter.tasks.step_rng import training_generator
 
 
