@@ -1,4 +1,5 @@
-"""Preemption checkpoint and RNG state restore, with Lightning's own demo model (fast, in-process)."""
+"""Preemption checkpoint (a real SIGTERM through Lightning's handler) and RNG state restore, with
+Lightning's own demo model (fast, in-process)."""
 
 from __future__ import annotations
 
@@ -12,28 +13,18 @@ from lightning.pytorch.demos.boring_classes import BoringModel
 from lightning.pytorch.utilities.exceptions import SIGTERMException
 
 from gcrafter.tasks.fault_tolerance import PreemptionCheckpoint, RNGStateCheckpoint
-
-
-class _SigtermAt(L.Callback):
-    """Simulate the signal: Lightning's own SIGTERM flag, raised at a given global step."""
-
-    def __init__(self, step: int) -> None:
-        self.step = step
-
-    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
-        if trainer.global_step == self.step:
-            trainer._signal_connector.received_sigterm = True
+from tests.run_fixtures import SigtermAt
 
 
 def _trainer(tmp_path, max_steps, callbacks):
     return L.Trainer(default_root_dir=tmp_path, max_steps=max_steps, accelerator="cpu", logger=False,
-                     enable_checkpointing=False, enable_progress_bar=False, enable_model_summary=False,
+                     enable_progress_bar=False, enable_model_summary=False,
                      callbacks=callbacks)
 
 
 def test_sigterm_writes_last_ckpt_and_resume_continues(tmp_path):
     ckpt_dir = tmp_path / "checkpoints"
-    trainer = _trainer(tmp_path, 12, [PreemptionCheckpoint(str(ckpt_dir)), _SigtermAt(5), RNGStateCheckpoint()])
+    trainer = _trainer(tmp_path, 12, [PreemptionCheckpoint(str(ckpt_dir)), SigtermAt(5), RNGStateCheckpoint()])
     with pytest.raises(SIGTERMException):
         trainer.fit(BoringModel())
     ckpt = torch.load(ckpt_dir / "last.ckpt", weights_only=False)
@@ -54,3 +45,16 @@ def test_rng_state_round_trip():
     assert random.random() == expected[0]
     torch.testing.assert_close(torch.rand(3), expected[1])
     np.testing.assert_array_equal(np.random.rand(2), expected[2])
+
+
+def test_model_checkpoint_still_writes_last_ckpt_beside_the_preemption_callback(tmp_path):
+    from lightning.pytorch.callbacks import ModelCheckpoint
+
+    ckpt_dir = tmp_path / "checkpoints"
+    keep = ModelCheckpoint(dirpath=ckpt_dir, filename="step{step:07d}", auto_insert_metric_name=False,
+                           save_last=True, every_n_train_steps=2)
+    trainer = L.Trainer(default_root_dir=tmp_path, max_steps=4, accelerator="cpu", logger=False,
+                        enable_progress_bar=False, enable_model_summary=False, limit_val_batches=0,
+                        callbacks=[keep, PreemptionCheckpoint(str(ckpt_dir))])
+    trainer.fit(BoringModel())
+    assert (ckpt_dir / "last.ckpt").is_file()
