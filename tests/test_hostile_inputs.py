@@ -343,3 +343,21 @@ def test_contained_outputs_are_accepted(tmp_path):
     with pytest.raises(UsageError, match="outside"):
         check_inside(tmp_path, "sintel/../../a.npz", "entry")
     assert json.dumps(os.fspath(tmp_path))  # paths stay plain strings for reports
+
+
+@pytest.mark.slow
+def test_allowed_short_video_runs_on_the_decoded_frames(tmp_path, capsys, caplog):
+    short = cut(faststart_mp4(tmp_path / "full.mp4", T=12, H=32, W=48), 0.7, tmp_path / "short.mp4")
+    n = open_source(short, allow_short=True).count()
+    assert 0 < n < 12
+    out = tmp_path / "out"
+    argv = [short, "--out", out, "--allow-short-video", "--variant", "determ", "--height", 32, "--width", 32,
+            "--ply-every", 0, "--no-disparity-video", "--tmp-dir", tmp_path / "tmp", *INFER]
+    with caplog.at_level(logging.WARNING):
+        rc, stdout, err = _call(infer.main, argv, capsys)
+    assert rc == 0, err
+    assert f"frames {n}-11 of 12 are missing" in caplog.text
+    assert json.loads(stdout.strip().splitlines()[-1])["frames"] == n
+    assert np.load(out / "short.npz")["point_map"].shape == (n, 32, 48, 3)
+    assert [p.name for p in out.iterdir()] == ["short.npz"]  # no staging folder left
+    assert _files(tmp_path / "tmp") == []
