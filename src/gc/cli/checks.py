@@ -215,6 +215,11 @@ def check_evaluate_args(args: argparse.Namespace) -> None:
             raise UsageError(f"--device {args.device!r}: not a torch device (auto, cpu, cuda, cuda:0)") from None
 
 
+def _flag_value(args: argparse.Namespace, flag: str):
+    """The parsed value of ``--some-flag`` (``args.some_flag``), None where the parser has no such flag."""
+    return getattr(args, flag.lstrip("-").replace("-", "_"), None)
+
+
 def check_poses_args(args: argparse.Namespace) -> None:
     """``gcrafter-poses``: numbers, the optional inputs and the output folder (the prediction and the video
     are named by their readers)."""
@@ -224,16 +229,13 @@ def check_poses_args(args: argparse.Namespace) -> None:
     check_number("--overlap", args.overlap, minimum=0, integer=True)
     if args.overlap >= args.window:
         raise UsageError(f"--overlap must be smaller than --window ({args.window}), got {args.overlap}")
-    for flag, value, lo in (("--dynamic-dilate", args.dynamic_dilate, 0), ("--max-corners", args.max_corners, 1),
-                            ("--lk-window", args.lk_window, 3), ("--max-tracks-per-window", args.max_tracks_per_window, 1),
-                            ("--iters", args.iters, 1), ("--lbfgs-iters", args.lbfgs_iters, 0),
-                            ("--fuse-stride", args.fuse_stride, 1), ("--threads", args.threads, 1)):
-        check_number(flag, value, minimum=lo, integer=True)
-    for flag, value in (("--fb-threshold", args.fb_threshold), ("--delta", args.delta)):
-        check_number(flag, value, minimum=0, exclusive_min=True)
-    for flag, value in (("--voxel-size", args.voxel_size), ("--depth-weight", args.depth_weight),
-                        ("--edge-threshold", args.edge_threshold), ("--track-edge-threshold", args.track_edge_threshold)):
-        check_number(flag, value, minimum=0)
+    for flag, lo in (("--dynamic-dilate", 0), ("--max-corners", 1), ("--lk-window", 3),
+                     ("--max-tracks-per-window", 1), ("--iters", 1), ("--fuse-stride", 1), ("--threads", 1)):
+        check_number(flag, _flag_value(args, flag), minimum=lo, integer=True)
+    for flag in ("--fb-threshold", "--delta"):
+        check_number(flag, _flag_value(args, flag), minimum=0, exclusive_min=True)
+    for flag in ("--voxel-size", "--depth-weight", "--edge-threshold", "--track-edge-threshold"):
+        check_number(flag, _flag_value(args, flag), minimum=0)
     check_output_dir(args.out)
 
 
