@@ -29,7 +29,6 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 
-
 def load_prediction(path: str | Path) -> Prediction:
     """Read an inference result: ``point_map`` float [T, H, W, 3] and ``mask`` bool [T, H, W] (npz).
 
