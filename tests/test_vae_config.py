@@ -40,7 +40,8 @@ def test_stage_nodes_and_models(preset, tmp_path):
     assert s1.model._target_.endswith("VAEStage1Task") and s2.model._target_.endswith("VAEStage2Task")
     assert s1.model.optimizer._partial_ and s1.model.optimizer.lr == 1e-4
     want = "tiny" if preset == "quickstart" else "released"
-    assert instantiate(s1.pmap_vae).enc_block_out_channels == ([32, 64] if want == "tiny" else [128, 256, 512, 512])
+    pmap_vae = OmegaConf.create(instantiate(s1.pmap_vae))  # tiny: gcrafter.models.tiny through _target_
+    assert pmap_vae.enc_block_out_channels == ([32, 64] if want == "tiny" else [128, 256, 512, 512])
     if preset == "quickstart":
         assert s1.data.batch_size == s1.stage.quickstart.batch_size
         assert list(s2.data.num_frames) == list(s2.stage.quickstart.frames)

@@ -9,7 +9,8 @@ so its weight is lambda(700) = 1 + 2e-6). Validation samples with 5 Euler steps 
 (:mod:`gcrafter.models.pmap_recovery`, as at inference) and logs ``val/rel_p``, ``val/delta_p``, ``val/rel_d``,
 ``val/delta_d``. The Table 3 ablation (``latent_space=disparity``, no point-map VAE, DepthCrafter-style) diffuses
 the SVD latent of the normalised disparity (repeated to 3 channels) instead, decodes it with the SVD decoder and
-logs ``val/rel_d``, ``val/delta_d`` of the affine disparity protocol (Table 2's). Networks: :mod:`gcrafter.tasks.unet_build`; inputs: :mod:`gcrafter.tasks.unet_inputs`.
+logs ``val/rel_d``, ``val/delta_d`` of the affine disparity protocol (Table 2's).
+Networks: :mod:`gcrafter.tasks.unet_build`; inputs: :mod:`gcrafter.tasks.unet_inputs`.
 """
 
 from __future__ import annotations
