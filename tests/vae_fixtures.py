@@ -117,7 +117,7 @@ def released_state_dict_keys(cfg: dict) -> set[str]:
     return {k.replace("..", ".") for k in keys}
 
 
-# -- Hydra helpers -------------------------------------------------------------------------------------
+# -- Hydra composition -------------------------------------------------------------------------------------
 
 CONF_DIR = __import__("pathlib").Path(__file__).resolve().parents[1] / "conf"
 ABLATION_ROWS = ("r1_cuboid", "r2_decoupled", "r3_no_ms", "r4_full", "r5_no_alignment")
@@ -135,7 +135,7 @@ def compose_vae(overrides: list[str], hydra_node: bool = True):
 
 def build_tiny_shards(root) -> str:
     """Synthetic schema-v1 shards at 32x64 (2 train + 1 val sequence of 6 frames) under ``root``."""
-    from gcrafter.data.shards import ensure_synthetic_shards
+    from data_prep.synthetic import ensure_synthetic_shards
 
     ensure_synthetic_shards(root, sequences=2, frames=6, val_sequences=1, seed=0, height=32, width=64)
     return str(root)
