@@ -35,3 +35,12 @@ def test_the_scan_sees_lazy_imports(tmp_path):
     f.write_text("def f():\n    from data_prep.build import build\n    import importlib\n"
                  "    importlib.import_module('data_prep.synthetic')\n")
     assert [m for _, m in _imported_modules(f)] == ["data_prep.build", "importlib", "data_prep.synthetic"]
+
+
+def test_training_and_models_do_not_import_the_inference_pipeline():
+    """Training (tasks), models, losses, metrics and geometry stand below ``gcrafter.pipeline`` (inference)."""
+    files = [p for sub in ("tasks", "models", "losses", "metrics", "geometry") for p in sorted((SRC / sub).rglob("*.py"))]
+    assert len(files) > 20
+    bad = [f"{p.relative_to(SRC.parent.parent)}:{line}: imports {mod}" for p in files
+           for line, mod in _imported_modules(p) if mod == "gcrafter.pipeline" or mod.startswith("gcrafter.pipeline.")]
+    assert not bad, "training code must not import the inference pipeline:\n" + "\n".join(bad)
