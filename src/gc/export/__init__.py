@@ -1,17 +1,29 @@
-"""Exports: point-map npz (released format, streamed), PLY point clouds, colour-mapped disparity videos."""
+"""Exports: point-map npz (released format, streamed), PLY and GLB point clouds, camera frusta, colour-mapped
+disparity videos."""
 
 from .disparity_video import colorize_disparity, disparity_range, write_disparity_video
-from .npz import StreamingNpzWriter, npz_is_complete, read_npz_header
+from .frusta import frustum_corners, frustum_depth, frustum_segments
+from .glb import GLTF_FROM_OPENCV, write_glb
+from .npz import StreamingNpzWriter, iter_npz_rows, npz_is_complete, read_npz_header
 from .ply import read_ply, read_ply_header, write_ply
+from .points import colors_to_uint8, valid_points
 
 __all__ = [
+    "GLTF_FROM_OPENCV",
     "StreamingNpzWriter",
     "colorize_disparity",
+    "colors_to_uint8",
     "disparity_range",
+    "frustum_corners",
+    "frustum_depth",
+    "frustum_segments",
+    "iter_npz_rows",
     "npz_is_complete",
     "read_npz_header",
     "read_ply",
     "read_ply_header",
+    "valid_points",
     "write_disparity_video",
+    "write_glb",
     "write_ply",
 ]

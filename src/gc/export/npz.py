@@ -14,11 +14,12 @@ import os
 import shutil
 import tempfile
 import zipfile
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["StreamingNpzWriter", "npz_is_complete", "read_npz_header"]
+__all__ = ["StreamingNpzWriter", "iter_npz_rows", "npz_is_complete", "read_npz_header"]
 
 
 class StreamingNpzWriter:
@@ -99,6 +100,13 @@ class StreamingNpzWriter:
             self.abort()
 
 
+def _read_npy_header(f) -> tuple[tuple[int, ...], bool, np.dtype]:
+    version = np.lib.format.read_magic(f)
+    if version == (1, 0):
+        return np.lib.format.read_array_header_1_0(f)
+    return np.lib.format.read_array_header_2_0(f)
+
+
 def read_npz_header(path: str | Path) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
     """``{name: (shape, dtype)}`` of every array in an ``.npz`` without loading the data."""
     out = {}
@@ -107,13 +115,34 @@ def read_npz_header(path: str | Path) -> dict[str, tuple[tuple[int, ...], np.dty
             if not name.endswith(".npy"):
                 continue
             with zf.open(name) as f:
-                version = np.lib.format.read_magic(f)
-                if version == (1, 0):
-                    shape, _, dtype = np.lib.format.read_array_header_1_0(f)
-                else:
-                    shape, _, dtype = np.lib.format.read_array_header_2_0(f)
+                shape, _, dtype = _read_npy_header(f)
             out[name[:-4]] = (shape, dtype)
     return out
+
+
+def iter_npz_rows(path: str | Path, key: str, rows: int = 1) -> Iterator[np.ndarray]:
+    """Consecutive slices ``[<= rows, ...]`` along the first axis of array ``key`` of an ``.npz`` (stored or
+    deflated), read from the archive as they are needed: memory stays at one slice."""
+    with zipfile.ZipFile(path) as zf:
+        if f"{key}.npy" not in zf.namelist():
+            raise KeyError(f"{path}: no array {key!r}")
+        with zf.open(f"{key}.npy") as f:
+            shape, fortran, dtype = _read_npy_header(f)
+            if dtype.hasobject:
+                raise ValueError(f"{path}: array {key!r} holds Python objects; expected numbers")
+            if fortran and len(shape) > 1:
+                raise ValueError(f"{path}: array {key!r} is Fortran-ordered; expected C order")
+            if not shape:
+                yield np.frombuffer(f.read(dtype.itemsize), dtype).reshape(())
+                return
+            row_shape = tuple(shape[1:])
+            row_bytes = int(np.prod(row_shape, dtype=np.int64)) * dtype.itemsize
+            for start in range(0, shape[0], rows):
+                n = min(rows, shape[0] - start)
+                buf = f.read(n * row_bytes)
+                if len(buf) != n * row_bytes:
+                    raise ValueError(f"{path}: array {key!r} is truncated (rows from {start} on are missing)")
+                yield np.frombuffer(buf, dtype).reshape(n, *row_shape)
 
 
 def npz_is_complete(path: str | Path, num_frames: int | None = None) -> bool:

@@ -11,6 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .points import valid_points
+
 __all__ = ["CAMERA_FRAME_COMMENT", "PLY_DTYPE", "read_ply", "read_ply_header", "write_ply"]
 
 _XYZ = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
@@ -34,24 +36,15 @@ def write_ply(
     with ``omit_missing_colors``. ``binary=False`` writes ASCII. Written to a temporary name and renamed, so
     a reader never sees half a file. Returns the number of vertices written.
     """
-    pts = np.asarray(points, dtype=np.float32).reshape(-1, 3)
-    keep = np.isfinite(pts).all(axis=1)
-    if mask is not None:
-        keep &= np.asarray(mask, dtype=bool).reshape(-1)
-    coloured = colors is not None or not omit_missing_colors
-    if colors is None:
+    pts, col = valid_points(points, colors, mask, who="write_ply")
+    coloured = col is not None or not omit_missing_colors
+    if col is None and coloured:
         col = np.full((pts.shape[0], 3), 255, dtype=np.uint8)
-    else:
-        col = np.asarray(colors).reshape(-1, 3)
-        if col.shape[0] != pts.shape[0]:
-            raise ValueError(f"write_ply: {pts.shape[0]} points but {col.shape[0]} colours")
-        if col.dtype != np.uint8:
-            col = (np.clip(col.astype(np.float32), 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
-    vert = np.empty(int(keep.sum()), dtype=PLY_DTYPE if coloured else np.dtype(_XYZ))
-    vert["x"], vert["y"], vert["z"] = pts[keep, 0], pts[keep, 1], pts[keep, 2]
+    vert = np.empty(pts.shape[0], dtype=PLY_DTYPE if coloured else np.dtype(_XYZ))
+    vert["x"], vert["y"], vert["z"] = pts[:, 0], pts[:, 1], pts[:, 2]
     props = ["property float x", "property float y", "property float z"]
     if coloured:
-        vert["red"], vert["green"], vert["blue"] = col[keep, 0], col[keep, 1], col[keep, 2]
+        vert["red"], vert["green"], vert["blue"] = col[:, 0], col[:, 1], col[:, 2]
         props += ["property uchar red", "property uchar green", "property uchar blue"]
     lines = ["ply", f"format {'binary_little_endian' if binary else 'ascii'} 1.0"]
     lines += [f"comment {comment}"] if comment else []
@@ -93,12 +86,22 @@ def read_ply_header(path: str | Path) -> tuple[dict, int]:
                 return info, f.tell()
 
 
-def read_ply(path: str | Path) -> np.ndarray:
-    """The vertices of a PLY written by :func:`write_ply` as a structured array (``PLY_DTYPE``)."""
+def read_ply(path: str | Path, mmap: bool = False) -> np.ndarray:
+    """The vertices of a binary PLY written by :func:`write_ply` as a structured array (``PLY_DTYPE``, or
+    ``x y z`` only for a colourless one); ``mmap=True`` maps the file instead of reading it."""
     info, offset = read_ply_header(path)
     if info.get("format") != "binary_little_endian":
         raise ValueError(f"{path}: expected binary_little_endian, got {info.get('format')}")
-    data = np.fromfile(path, dtype=PLY_DTYPE, count=info["vertex"], offset=offset)
+    names = [name for _, name in info["properties"]]
+    dtype = PLY_DTYPE if names == list(PLY_DTYPE.names) else np.dtype(_XYZ)
+    if names != list(dtype.names):
+        raise ValueError(f"{path}: vertex properties {names}; expected {list(PLY_DTYPE.names)} or x y z")
+    if mmap:
+        if info["vertex"] == 0:
+            return np.zeros(0, dtype)
+        data = np.memmap(path, dtype=dtype, mode="r", offset=offset, shape=(info["vertex"],))
+    else:
+        data = np.fromfile(path, dtype=dtype, count=info["vertex"], offset=offset)
     if data.shape[0] != info["vertex"]:
         raise ValueError(f"{path}: {data.shape[0]} vertices, the header says {info['vertex']}")
     return data

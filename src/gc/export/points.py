@@ -1,0 +1,35 @@
+"""Which pixels of a point map become points of an exported cloud, and their colours (PLY and GLB alike)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["colors_to_uint8", "valid_points"]
+
+
+def colors_to_uint8(colors: np.ndarray) -> np.ndarray:
+    """``colors [..., 3]`` uint8 (kept) or floats in [0, 1] (clipped, rounded) -> uint8 ``[..., 3]``."""
+    col = np.asarray(colors)
+    if col.dtype == np.uint8:
+        return col
+    return (np.clip(col.astype(np.float32), 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+
+
+def valid_points(
+    points: np.ndarray, colors: np.ndarray | None = None, mask: np.ndarray | None = None, who: str = "export"
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """``points [..., 3]`` where ``mask`` is True and every coordinate is finite -> ``(xyz [N, 3] float32,
+    rgb [N, 3] uint8 or None)``; ``colors [..., 3]`` as in :func:`colors_to_uint8`, one per point."""
+    pts = np.asarray(points, dtype=np.float32).reshape(-1, 3)  # [P, 3]
+    keep = np.isfinite(pts).all(axis=1)
+    if mask is not None:
+        m = np.asarray(mask, dtype=bool).reshape(-1)
+        if m.shape[0] != pts.shape[0]:
+            raise ValueError(f"{who}: {pts.shape[0]} points but {m.shape[0]} mask values")
+        keep &= m
+    if colors is None:
+        return pts[keep], None
+    col = np.asarray(colors).reshape(-1, 3)
+    if col.shape[0] != pts.shape[0]:
+        raise ValueError(f"{who}: {pts.shape[0]} points but {col.shape[0]} colours")
+    return pts[keep], colors_to_uint8(col[keep])
