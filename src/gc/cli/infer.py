@@ -3,12 +3,12 @@
     gcrafter-infer VIDEO --out DIR [--model-dir D] [--svd-dir S] [--variant {diff,determ}] [--prior {moge,flat}]
                    [--height H --width W | --max-res N] [--downsample-ratio R] [--window 110 --overlap 25]
                    [--decode-chunk-size 8] [--steps 5] [--seed 42] [--process-length -1 --process-stride 1]
-                   [--low-memory] [--device D] [--dtype T] [--ply-every K] [--tiny-random]
+                   [--low-memory] [--device D] [--dtype T] [--ply-every K [--glb]] [--tiny-random]
     gcrafter-infer --benchmark BENCH/NAME --out PRED [...]     # <PRED>/<NAME>/<seq>/<st>_<ed>_rgb.npz, resumable
     gcrafter-infer --write-tiny-models DIR                     # DIR/model + DIR/svd, tiny random, released layouts
 
 Bad input is reported before any model is loaded (set ``GCRAFTER_DEBUG=1`` for tracebacks). Writes ``<name>.npz`` (``point_map`` float16 [T, H, W, 3], ``mask`` bool [T, H, W], plus ``intrinsics`` [T, 4]
-pixels, ``nf`` [T, 2] and ``focal`` [T]), ``<name>_disp.mp4`` and ``<name>_ply/<name>_<frame>.ply``. Bad input
+pixels, ``nf`` [T, 2] and ``focal`` [T]), ``<name>_disp.mp4`` and ``<name>_ply/<name>_<frame>.ply`` (with ``--glb`` also ``<name>_glb/<name>_<frame>.glb``). Bad input
 ends with a one-line error naming the problem and exit code 2.
 """
 
@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from gcrafter.export import StreamingNpzWriter, npz_is_complete, write_disparity_video, write_ply
+from gcrafter.export import StreamingNpzWriter, npz_is_complete, write_disparity_video, write_glb, write_ply
 from gcrafter.pipeline import (
     GeometryCrafterPipeline,
     InferenceOptions,
@@ -105,6 +105,7 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--tmp-dir", help="folder for temporary memory maps (default: system temp)")
     o = p.add_argument_group("outputs")
     o.add_argument("--ply-every", type=int, default=25, help="write a PLY every K-th frame (0: none)")
+    o.add_argument("--glb", action="store_true", help="also a GLB (glTF) of each of those frames")
     o.add_argument("--no-disparity-video", action="store_true")
     o.add_argument("--compress", action="store_true", help="deflate the npz (as np.savez_compressed)")
     o.add_argument("--overwrite", action="store_true", help="--benchmark: redo clips whose npz exists")
@@ -240,13 +241,20 @@ def _exports(writer: StreamingNpzWriter, base: FrameSource, npz_path: Path, args
         frames = list(range(0, T, args.ply_every))
         colors = base.frames_at(frames)
         ply_dir = npz_path.with_name(f"{stem}_ply")
-        files = []
+        files, glbs = [], []
         for t in frames:
             rgb = colors[t].permute(1, 2, 0).numpy()  # [H, W, 3] in [0, 1]
             f = ply_dir / f"{stem}_{t:06d}.ply"
-            write_ply(f, np.asarray(writer.point_map[t], dtype=np.float32), rgb, np.asarray(writer.mask[t]))
+            pts, msk = np.asarray(writer.point_map[t], dtype=np.float32), np.asarray(writer.mask[t])
+            write_ply(f, pts, rgb, msk)
             files.append(str(f))
+            if args.glb:
+                g = npz_path.with_name(f"{stem}_glb") / f"{stem}_{t:06d}.glb"
+                if write_glb(g, pts, rgb, msk):
+                    glbs.append(str(g))
         out["ply"] = files
+        if args.glb:
+            out["glb"] = glbs
     return out
 
 
@@ -315,6 +323,8 @@ def _validate(args, parser: argparse.ArgumentParser) -> None:
         parser.error("give either --height/--width or --max-res, not both")
     if args.ply_every < 0:
         parser.error(f"--ply-every must be >= 0, got {args.ply_every}")
+    if args.glb and args.ply_every == 0:
+        parser.error("--glb writes the frames of --ply-every K; K is 0")
     if args.downsample_ratio is not None and not math.isfinite(args.downsample_ratio):
         parser.error("--downsample-ratio must be a finite number")
     if args.tiny_random and args.model_dir:

@@ -79,6 +79,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--no-dynamic-ply", action="store_true", help="skip the per-frame dynamic PLYs (npz only)")
     g.add_argument("--colmap-points", action="store_true", help="also put the static cloud into points3D.txt")
     g.add_argument("--no-images", action="store_true", help="do not write images/ for COLMAP")
+    g.add_argument("--glb", action="store_true", help="also scene.glb: the fused cloud and the camera frusta (glTF)")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
@@ -168,7 +169,7 @@ def run(args: argparse.Namespace) -> dict:
     paths = write_reconstruction(
         out, c2w, Kout, frames, cloud, shared_camera=shared, binary_ply=not args.ascii_ply,
         write_images=not args.no_images, dynamic_ply=not args.no_dynamic_ply, colmap_points=args.colmap_points,
-        extra_poses={"depth_scale": res.depth_scale.numpy()}, image_size=(H, W),
+        extra_poses={"depth_scale": res.depth_scale.numpy()}, image_size=(H, W), glb=args.glb,
     )
     np.savez(out / "tracks.npz", tracks=est.tracks.xy, visibility=est.tracks.visible, window=est.tracks.window,
              windows=np.array(est.windows))

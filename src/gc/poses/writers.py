@@ -1,4 +1,4 @@
-"""Writers: COLMAP text models, camera-pose npz/JSON, PLY point clouds.
+"""Writers: COLMAP text models, camera-pose npz/JSON, PLY point clouds, a GLB of the cloud and cameras.
 
 COLMAP (https://colmap.github.io/format.html): ``images.txt`` holds world-to-camera rotations as
 ``QW QX QY QZ`` and translations ``TX TY TZ``; ``cameras.txt`` uses ``PINHOLE fx fy cx cy``. COLMAP puts
@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 import torch
 
+from ..export.glb import write_glb
 from ..export.ply import write_ply as export_ply
 from .rotations import invert_pose, matrix_to_quaternion
 
@@ -140,9 +141,11 @@ def write_reconstruction(
     colmap_points: bool = False,
     extra_poses: dict | None = None,
     image_size: tuple[int, int] | None = None,
+    glb: bool = False,
 ) -> dict[str, str]:
     """Write the whole reconstruction under ``out``; returns ``{what: path}``. ``image_size = (H, W)`` is
-    needed when there are no ``frames``; ``extra_poses`` are extra arrays for ``poses.npz``.
+    needed when there are no ``frames``; ``extra_poses`` are extra arrays for ``poses.npz``; ``glb`` adds
+    ``scene.glb`` (the fused static cloud and the camera frusta, :func:`gcrafter.export.write_glb`).
 
     Layout: ``sparse/0/{cameras,images,points3D}.txt`` (COLMAP), ``images/frame_%05d.png``, ``poses.npz``
     and ``poses.json`` (camera-to-world), ``points_static.ply`` (fused static cloud), and, when there are
@@ -171,6 +174,9 @@ def write_reconstruction(
     npz, js = write_poses(out / "poses", c2w, K, names, int(W), int(H), extra_poses)
     paths["poses_npz"], paths["poses_json"] = str(npz), str(js)
     paths["static_ply"] = str(write_ply(out / "points_static.ply", cloud.points, cloud.colors, binary_ply))
+    if glb:
+        write_glb(out / "scene.glb", cloud.points, cloud.colors, c2w=c2w, K=K, image_size=(int(H), int(W)))
+        paths["glb"] = str(out / "scene.glb")
     if len(cloud.dynamic_points):
         dyn = out / "points_dynamic.npz"
         np.savez(dyn, points=cloud.dynamic_points, colors=cloud.dynamic_colors, frame=cloud.dynamic_frame, voxel=cloud.voxel)

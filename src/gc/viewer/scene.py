@@ -1,0 +1,175 @@
+"""What the viewer draws, as plain arrays: subsampled per-frame clouds, their colours, filters, cameras.
+
+Point maps are in their camera frame (OpenCV: x right, y down, z forward), as ``gcrafter-infer`` writes them;
+cameras are ``c2w [T, 4, 4]`` with intrinsics ``K [T, 4] = (fx, fy, cx, cy)`` in pixels of the point map,
+as ``gcrafter-poses`` writes them. Nothing here knows about the server.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import torch
+
+from ..export.disparity_video import colorize_disparity, disparity_range
+from ..export.frusta import frustum_depth
+from ..geometry.cameras import focal_to_fov
+from ..poses.fusion import depth_edges
+
+__all__ = [
+    "FrameClouds",
+    "PoseScene",
+    "camera_fov",
+    "default_point_size",
+    "depth_colors",
+    "even_subset",
+    "frame_points",
+    "grid_stride",
+    "thumbnail",
+    "to_world",
+    "viewer_frustum_size",
+]
+
+
+@dataclass
+class FrameClouds:
+    """Per-frame point maps kept on a grid every ``stride`` pixels of the ``full_size = (H, W)`` maps:
+    ``points [T, h, w, 3]`` float32 (camera frame), ``mask [T, h, w]`` bool, ``colors [T, h, w, 3]`` uint8
+    and ``images [T, th, tw, 3]`` uint8 (the frames, small, for the camera frusta)."""
+
+    points: np.ndarray
+    mask: np.ndarray
+    colors: np.ndarray
+    images: np.ndarray
+    stride: int
+    full_size: tuple[int, int]
+
+    @property
+    def num_frames(self) -> int:
+        return int(self.points.shape[0])
+
+    @property
+    def nbytes(self) -> int:
+        return sum(a.nbytes for a in (self.points, self.mask, self.colors, self.images))
+
+
+@dataclass
+class PoseScene:
+    """The output of ``gcrafter-poses``, bounded: cameras ``c2w [T, 4, 4]``, ``K [T, 4]`` for
+    ``image_size = (H, W)``, ``depth_scale [T]``; the fused static cloud ``static_points [P, 3]`` float32 /
+    ``static_colors [P, 3]`` uint8; dynamic points ``dynamic_points [Q, 3]`` / ``dynamic_colors [Q, 3]``
+    sorted by frame, those of frame ``t`` at ``[dynamic_start[t], dynamic_start[t + 1])``."""
+
+    c2w: np.ndarray
+    K: np.ndarray
+    image_size: tuple[int, int]
+    depth_scale: np.ndarray
+    static_points: np.ndarray
+    static_colors: np.ndarray
+    dynamic_points: np.ndarray
+    dynamic_colors: np.ndarray
+    dynamic_start: np.ndarray
+
+    def dynamic_at(self, t: int) -> tuple[np.ndarray, np.ndarray]:
+        a, b = int(self.dynamic_start[t]), int(self.dynamic_start[t + 1])
+        return self.dynamic_points[a:b], self.dynamic_colors[a:b]
+
+
+def grid_stride(num_frames: int, height: int, width: int, max_points: int) -> int:
+    """The smallest pixel stride ``s`` whose grid keeps at most ``max_points`` over all frames
+    (``T * ceil(H / s) * ceil(W / s)``)."""
+    if max_points < num_frames:
+        raise ValueError(f"max_points {max_points} is below one point per frame ({num_frames} frames)")
+    s = max(1, math.floor(math.sqrt(num_frames * height * width / max_points)))
+    while num_frames * math.ceil(height / s) * math.ceil(width / s) > max_points:
+        s += 1
+    return s
+
+
+def even_subset(n: int, max_count: int) -> np.ndarray:
+    """Indices ``[min(n, max_count)]`` spread evenly over ``range(n)`` (deterministic, in order)."""
+    if n <= max_count:
+        return np.arange(n)
+    return np.linspace(0, n - 1, max_count).round().astype(np.int64)
+
+
+def depth_colors(depth: np.ndarray, mask: np.ndarray, chunk: int = 16) -> np.ndarray:
+    """Colours ``[T, h, w, 3]`` uint8 for ``depth [T, h, w]`` without a video: the disparity colour map of
+    ``gcrafter-infer``'s disparity video (inferno over the clip's robust disparity range)."""
+    T = depth.shape[0]
+
+    def chunks():
+        for a in range(0, T, chunk):
+            z = torch.from_numpy(np.asarray(depth[a : a + chunk], np.float32))
+            m = torch.from_numpy(np.asarray(mask[a : a + chunk], bool))
+            yield torch.where(m, z, z[m].median() if m.any() else torch.ones(())), m
+
+    dmin, dmax = disparity_range(z for z, _ in chunks())
+    return np.concatenate([colorize_disparity(z, m, dmin, dmax) for z, m in chunks()])
+
+
+def frame_points(
+    clouds: FrameClouds,
+    t: int,
+    stride: int = 1,
+    edge_threshold: float = 0.0,
+    far_percentile: float = 100.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The points ``[N, 3]`` float32 and colours ``[N, 3]`` uint8 of frame ``t`` to draw: every ``stride``-th
+    point of the kept grid, valid and finite, without the pixels next to a relative depth jump above
+    ``edge_threshold`` (0: off; flying points between foreground and background) and without those farther
+    than the ``far_percentile`` of the frame's depths (100: off)."""
+    pts = np.asarray(clouds.points[t, ::stride, ::stride], np.float32)  # [h', w', 3]
+    z = pts[..., 2]
+    keep = clouds.mask[t, ::stride, ::stride] & np.isfinite(pts).all(-1) & (z > 0)
+    if edge_threshold > 0:
+        keep &= ~depth_edges(np.where(keep, z, np.nan), edge_threshold, dilate=0)
+    if far_percentile < 100 and keep.any():
+        keep &= z <= np.percentile(z[keep], far_percentile)
+    return pts[keep], clouds.colors[t, ::stride, ::stride][keep]
+
+
+def to_world(points: np.ndarray, c2w: np.ndarray, depth_scale: float = 1.0) -> np.ndarray:
+    """Camera-frame ``points [N, 3]`` (times ``depth_scale``) to the world with ``c2w [4, 4]``."""
+    c2w = np.asarray(c2w, np.float32)
+    return (np.asarray(points, np.float32) * np.float32(depth_scale)) @ c2w[:3, :3].T + c2w[:3, 3]
+
+
+def camera_fov(K: np.ndarray, height: int, width: int) -> tuple[np.ndarray, float]:
+    """Vertical fields of view ``[T]`` (radians) of ``K [T, 4]`` and the image aspect ``W / H``."""
+    K = np.asarray(K, np.float64).reshape(-1, 4)
+    return focal_to_fov(torch.from_numpy(K[:, 1]), height).numpy(), width / height
+
+
+def default_point_size(clouds: FrameClouds, K: np.ndarray | None = None) -> float:
+    """The footprint of one kept grid cell at the median depth of frame 0 (scene units): points then tile
+    the surface without gaps. The pixel pitch comes from ``K [T, 4]``, else from the point map's ``x / z``."""
+    pts = np.asarray(clouds.points[0], np.float32)
+    ok = clouds.mask[0] & np.isfinite(pts).all(-1) & (pts[..., 2] > 0)
+    if not ok.any():
+        return 0.01
+    z = float(np.median(pts[..., 2][ok]))
+    if K is not None:
+        pitch = 1.0 / float(np.asarray(K).reshape(-1, 4)[0, 0])
+    else:
+        u = pts[..., 0][ok] / pts[..., 2][ok]
+        pitch = float(np.percentile(u, 95) - np.percentile(u, 5)) / (0.9 * clouds.full_size[1])
+    return max(clouds.stride * pitch * z, 1e-6)
+
+
+def viewer_frustum_size(clouds: FrameClouds, c2w: np.ndarray | None = None) -> float:
+    """Frustum depth for the viewer: :func:`gcrafter.export.frustum_depth` of frame 0's points."""
+    pts, _ = frame_points(clouds, 0, stride=max(1, clouds.points.shape[1] // 64))
+    return frustum_depth(pts, np.eye(4)[None] if c2w is None else c2w)
+
+
+def thumbnail(rgb: np.ndarray, max_side: int = 256) -> np.ndarray:
+    """``rgb [H, W, 3]`` uint8 shrunk (area) so that its longer side is at most ``max_side``."""
+    H, W = rgb.shape[:2]
+    s = max_side / max(H, W)
+    if s >= 1:
+        return np.ascontiguousarray(rgb)
+    return cv2.resize(rgb, (max(1, round(W * s)), max(1, round(H * s))), interpolation=cv2.INTER_AREA)

@@ -1,0 +1,167 @@
+"""Scene building of gcrafter-view on tiny arrays: subsampling, colours, filters, cameras, bounded loading."""
+
+from __future__ import annotations
+
+import io
+import math
+import zipfile
+
+import numpy as np
+import pytest
+
+from gcrafter.export import frustum_corners, frustum_depth, frustum_segments, iter_npz_rows
+from gcrafter.poses.fusion import fuse_point_maps
+from gcrafter.viewer import check_inputs, frame_points, grid_stride, load_frame_clouds, load_pose_scene
+from gcrafter.viewer.scene import (
+    FrameClouds,
+    camera_fov,
+    default_point_size,
+    depth_colors,
+    even_subset,
+    thumbnail,
+    to_world,
+)
+from tests.viewer_fixtures import (
+    FOCAL,
+    camera_path,
+    frames,
+    point_maps,
+    scene_depth,
+    write_frames,
+    write_poses,
+    write_result,
+)
+
+
+def test_grid_stride_bounds_the_points():
+    assert grid_stride(110, 576, 1024, 6_000_000) == 4  # 110 * 144 * 256 = 4.06 M; stride 3 keeps 7.2 M
+    for T, H, W, budget in [(1, 5, 7, 35), (1, 5, 7, 34), (3, 10, 10, 12), (110, 576, 1024, 10**9)]:
+        s = grid_stride(T, H, W, budget)
+        assert T * math.ceil(H / s) * math.ceil(W / s) <= budget
+        assert s == 1 or T * math.ceil(H / (s - 1)) * math.ceil(W / (s - 1)) > budget
+    with pytest.raises(ValueError, match="one point per frame"):
+        grid_stride(10, 4, 4, 9)
+
+
+def test_load_keeps_only_the_grid_with_video_colours(tmp_path):
+    T, H, W = 3, 24, 32
+    inputs = check_inputs(write_result(tmp_path, T, H, W), write_frames(tmp_path, T, H, W))
+    seen = []
+    clouds = load_frame_clouds(inputs, stride=3, progress=lambda d, n: seen.append((d, n)), thumbnail_side=16)
+    pts, mask = point_maps(T, H, W)
+    assert clouds.points.shape == (T, 8, 11, 3) and clouds.stride == 3 and clouds.full_size == (H, W)
+    np.testing.assert_array_equal(clouds.points, pts[:, ::3, ::3].astype(np.float16).astype(np.float32))
+    np.testing.assert_array_equal(clouds.mask, mask[:, ::3, ::3])
+    np.testing.assert_array_equal(clouds.colors, frames(T, H, W)[:, ::3, ::3])
+    assert clouds.images.shape == (T, 12, 16, 3)
+    assert seen == [(1, 3), (2, 3), (3, 3)]
+    assert clouds.nbytes == clouds.points.nbytes + clouds.mask.nbytes + clouds.colors.nbytes + clouds.images.nbytes
+    np.testing.assert_allclose(inputs.K[0], [FOCAL, FOCAL, (W - 1) / 2, (H - 1) / 2])
+
+
+def test_depth_colours_without_video(tmp_path):
+    T, H, W = 2, 24, 32
+    clouds = load_frame_clouds(check_inputs(write_result(tmp_path, T, H, W)), stride=1)
+    z = scene_depth(T, H, W)
+    near, far = clouds.colors[0][z[0] < 3], clouds.colors[0][(z[0] > 3) & clouds.mask[0]]
+    assert (near.astype(int).sum(1) > far.astype(int).sum(1).max()).all()  # inferno: near is bright
+    assert (clouds.colors[:, :, -1] == 0).all()  # invalid pixels are black
+    # one colour map for the whole clip (the disparity video's), not one per frame
+    np.testing.assert_array_equal(depth_colors(z, np.ones_like(z, bool))[1], depth_colors(z, np.ones_like(z, bool))[1])
+
+
+def _clouds(T=2, H=12, W=16) -> FrameClouds:
+    pts, mask = point_maps(T, H, W)
+    cols = frames(T, H, W)
+    return FrameClouds(pts, mask, cols, cols, 1, (H, W))
+
+
+def test_frame_points_stride_and_filters():
+    clouds = _clouds()
+    H, W = 12, 16
+    pts, cols = frame_points(clouds, 1)
+    assert len(pts) == H * (W - 1) and pts.dtype == np.float32 and cols.dtype == np.uint8
+    np.testing.assert_array_equal(pts, clouds.points[1][clouds.mask[1]])
+    np.testing.assert_array_equal(cols, clouds.colors[1][clouds.mask[1]])
+    assert len(frame_points(clouds, 1, stride=2)[0]) == 6 * 8  # every 2nd kept row and column (0, 2, .., 14)
+    # the box (depth 2 in front of 4): its border pixels and the wall's pixels beside it are flying points
+    z = clouds.points[1][..., 2]
+    jump = np.zeros_like(z, bool)
+    jump[:, 1:] |= np.abs(np.diff(z, axis=1)) > 0
+    jump[:, :-1] |= np.abs(np.diff(z, axis=1)) > 0
+    jump[1:] |= np.abs(np.diff(z, axis=0)) > 0
+    jump[:-1] |= np.abs(np.diff(z, axis=0)) > 0
+    kept, _ = frame_points(clouds, 1, edge_threshold=0.05)
+    assert len(kept) == int((clouds.mask[1] & ~jump).sum()) and len(kept) < len(pts)
+    assert len(frame_points(clouds, 1, edge_threshold=1.5)[0]) == len(pts)  # a jump of 100 % stays below 150 %
+    near, _ = frame_points(clouds, 1, far_percentile=50.0)  # the far wall is most of the frame
+    assert (near[:, 2] <= 4.0).all() and len(near) == len(pts)
+    few, _ = frame_points(clouds, 1, far_percentile=5.0)  # the box is 12 of the 180 points
+    assert (few[:, 2] == 2.0).all()
+
+
+def test_world_transform_and_cameras():
+    c2w = camera_path(3)
+    c2w[2, :3, :3] = [[0, -1, 0], [1, 0, 0], [0, 0, 1]]  # 90 degrees about z
+    p = np.array([[1.0, 2.0, 3.0]])
+    np.testing.assert_allclose(to_world(p, c2w[1], 2.0), [[2.1, 4.0, 6.0]], rtol=1e-6)
+    np.testing.assert_allclose(to_world(p, c2w[2]), [[-2.0 + 0.2, 1.0, 3.0]], rtol=1e-6)
+    fov, aspect = camera_fov(np.array([[10.0, 20.0, 5, 5]]), 40, 60)
+    np.testing.assert_allclose(fov, [2 * math.atan(20 / 20)]) and aspect == 1.5
+    K = np.array([10.0, 10.0, 1.5, 0.5])  # a 4x2 image: corners at pixel edges (-0.5 .. 3.5, -0.5 .. 1.5)
+    corners = frustum_corners(c2w[:2], K, height=2, width=4, depth=2.0)
+    assert corners.shape == (2, 5, 3)
+    np.testing.assert_allclose(corners[0], [[0, 0, 0], [-0.4, -0.2, 2], [0.4, -0.2, 2], [0.4, 0.2, 2], [-0.4, 0.2, 2]])
+    np.testing.assert_allclose(corners[1] - corners[0], np.tile([0.1, 0, 0], (5, 1)))
+    seg = frustum_segments(c2w, K, 2, 4, 2.0)
+    assert seg.shape == (3, 8, 2, 3)
+    np.testing.assert_allclose(seg[0, :4, 0], 0)  # four edges leave the centre
+    np.testing.assert_allclose(frustum_depth(np.array([[0, 0, 10.0]] * 5), np.tile(np.eye(4), (2, 1, 1))), 0.5)
+    assert frustum_depth(np.zeros((0, 3)), np.tile(np.eye(4), (2, 1, 1))) == 1.0
+
+
+def test_point_size_and_helpers():
+    clouds = _clouds()
+    np.testing.assert_allclose(default_point_size(clouds, np.array([[FOCAL, FOCAL, 0, 0]])), 4.0 / FOCAL)
+    np.testing.assert_allclose(default_point_size(clouds), 4.0 / FOCAL, rtol=0.1)  # pitch from x / z
+    np.testing.assert_array_equal(even_subset(5, 10), np.arange(5))
+    np.testing.assert_array_equal(even_subset(11, 3), [0, 5, 10])
+    assert thumbnail(np.zeros((100, 400, 3), np.uint8), 64).shape == (16, 64, 3)
+    assert thumbnail(np.zeros((10, 20, 3), np.uint8), 64).shape == (10, 20, 3)
+
+
+def test_pose_scene_is_bounded(tmp_path):
+    T, H, W = 4, 24, 32
+    folder = write_poses(tmp_path, T, H, W)
+    full = load_pose_scene(folder, T, H, W, max_static=10**6, max_dynamic=10**6)
+    np.testing.assert_allclose(full.c2w, camera_path(T))
+    z = scene_depth(T, H, W)
+    _, mask = point_maps(T, H, W)
+    K = np.tile([FOCAL, FOCAL, (W - 1) / 2, (H - 1) / 2], (T, 1))
+    ref = fuse_point_maps(z, mask, camera_path(T), K, frames(T, H, W), dynamic=z < 3, voxel=0.05,
+                          edge_threshold=0.0, progress=False)
+    np.testing.assert_allclose(full.static_points, ref.points, rtol=1e-6)
+    np.testing.assert_array_equal(full.static_colors, ref.colors)
+    for t in range(T):
+        np.testing.assert_allclose(full.dynamic_at(t)[0], ref.dynamic_at(t)[0], rtol=1e-6)
+    small = load_pose_scene(folder, T, H, W, max_static=10, max_dynamic=7)
+    assert len(small.static_points) == 10 and len(small.dynamic_points) <= 7
+    np.testing.assert_allclose(small.static_points, ref.points[even_subset(len(ref.points), 10)], rtol=1e-6)
+
+
+def test_npz_rows_stream_stored_and_deflated(tmp_path):
+    a = np.arange(5 * 3 * 2, dtype=np.float16).reshape(5, 3, 2)
+    for saver in (np.savez, np.savez_compressed):
+        f = tmp_path / f"{saver.__name__}.npz"
+        saver(f, a=a, b=np.arange(3))
+        rows = list(iter_npz_rows(f, "a", rows=2))
+        assert [r.shape[0] for r in rows] == [2, 2, 1]
+        np.testing.assert_array_equal(np.concatenate(rows), a)
+    with pytest.raises(KeyError, match="no array 'c'"):
+        next(iter_npz_rows(f, "c"))
+    whole = io.BytesIO()
+    np.lib.format.write_array(whole, a)
+    with zipfile.ZipFile(tmp_path / "short.npz", "w") as zf:
+        zf.writestr("a.npy", whole.getvalue()[:-10])  # the last row is cut
+    with pytest.raises(ValueError, match="truncated"):
+        list(iter_npz_rows(tmp_path / "short.npz", "a"))
