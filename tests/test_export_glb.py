@@ -95,3 +95,24 @@ def test_infer_glb_needs_ply_every(capsys):
     with pytest.raises(SystemExit) as e:
         infer.main(["clip.mp4", "--out", "o", "--tiny-random", "--ply-every", "0", "--glb"])
     assert e.value.code == 2 and "--glb" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_poses_cli_glb(tmp_path, capsys):
+    from gcrafter.cli.poses import main as poses_main
+    from tests.poses_fixtures import clip
+    from tests.poses_fixtures import write_mp4 as write_clip_mp4
+
+    c = clip("shake", 8)
+    np.savez(tmp_path / "pred.npz", point_map=c.point_map.astype(np.float16), mask=c.mask)
+    write_clip_mp4(tmp_path / "clip.mp4", c.frames)
+    out = tmp_path / "out"
+    assert poses_main([str(tmp_path / "pred.npz"), str(tmp_path / "clip.mp4"), "--out", str(out), "--glb",
+                       "--no-images", "--no-dynamic-ply", "--quiet"]) == 0
+    scene = trimesh.load(out / "scene.glb")
+    ply = read_ply(out / "points_static.ply")
+    got_p, got_c, _ = _points_node(scene)
+    assert len(got_p) == len(ply) > 0
+    np.testing.assert_array_equal(got_c, np.stack([ply["red"], ply["green"], ply["blue"]], -1))
+    assert len(scene.geometry["cameras"].vertices) == 8 * 16
+    assert json.loads((out / "report.json").read_text())["outputs"]["glb"] == str(out / "scene.glb")

@@ -14,14 +14,17 @@ import zipfile
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
 
 from ..export.npz import iter_npz_rows, read_npz_header
 from ..export.ply import read_ply, read_ply_header
-from ..pipeline.sources import FrameSource, open_source
 from .scene import FrameClouds, PoseScene, depth_colors, even_subset, thumbnail
+
+if TYPE_CHECKING:
+    from ..pipeline.sources import FrameSource
 
 __all__ = ["ViewInputs", "check_inputs", "load_frame_clouds", "load_pose_scene"]
 
@@ -77,6 +80,8 @@ def _result_intrinsics(path: Path, T: int) -> np.ndarray | None:
 
 
 def _check_video(path: Path, T: int, H: int, W: int) -> FrameSource:
+    from ..pipeline.sources import open_source  # the package imports the inference stack: only with a video
+
     source = open_source(path)  # InputError (a ValueError) names the file
     n = source.count()
     if n != T:
