@@ -136,7 +136,7 @@ def check_inputs(result: str | Path, video: str | Path | None = None, poses: str
 
 def _video_frames(source: FrameSource, H: int, W: int) -> Iterator[np.ndarray]:
     """RGB uint8 ``[H, W, 3]`` frames at the point-map size, one at a time."""
-    for chunk in source.chunks(4):
+    for chunk in source.chunks(1):
         rgb = (chunk.permute(0, 2, 3, 1) * 255.0 + 0.5).clamp(0, 255).byte().numpy()  # [n, h, w, 3]
         for frame in rgb:
             if frame.shape[:2] != (H, W):
