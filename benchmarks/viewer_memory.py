@@ -5,10 +5,11 @@
 
 Writes a result of ``frames x height x width`` (float16 points, mask, intrinsics; as gcrafter-infer) and an
 mp4 of the same size into a temporary folder, then loads them as the viewer does
-(:func:`gcrafter.viewer.load_frame_clouds`) in a fresh process and reports its peak resident memory above
-that of a process that only imported the same modules, next to the arrays kept and to the point map
-read whole (``np.load`` as float32, what a viewer holding everything would pay). Prints a table; the last
-line is one JSON object.
+(:func:`gcrafter.viewer.load_frame_clouds`) in a fresh process and reports the peak resident memory of
+the load above the resident memory before it (Linux: the high-water mark ``VmHWM`` is reset through
+``/proc/self/clear_refs`` once the modules are imported), next to the arrays kept and to the point map
+read whole (as float32, what a viewer holding everything would pay). Prints a table; the last line is one
+JSON object.
 """
 
 from __future__ import annotations
@@ -16,7 +17,6 @@ from __future__ import annotations
 import argparse
 import json
 import multiprocessing as mp
-import resource
 import tempfile
 import time
 from pathlib import Path
@@ -25,26 +25,25 @@ import cv2
 import numpy as np
 
 
-def _peak_mb() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: kB
-
-
-def _imports_only(q) -> None:
-    import gcrafter.pipeline.sources  # noqa: F401
-    import gcrafter.viewer.load  # noqa: F401
-
-    q.put({"peak_mb": _peak_mb()})
+def _status_mb(key: str) -> float:
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith(key + ":"):
+            return int(line.split()[1]) / 1024.0  # kB
+    raise RuntimeError(f"/proc/self/status has no {key}")
 
 
 def _load(q, npz: str, video: str | None, max_points: int) -> None:
+    import gcrafter.pipeline.sources  # noqa: F401 - what check_inputs imports with a video
     from gcrafter.viewer.load import check_inputs, load_frame_clouds
     from gcrafter.viewer.scene import grid_stride
 
+    Path("/proc/self/clear_refs").write_text("5")  # VmHWM := VmRSS
+    before = _status_mb("VmRSS")
     t0 = time.perf_counter()
     inputs = check_inputs(npz, video)
     stride = grid_stride(inputs.num_frames, inputs.height, inputs.width, max_points)
     clouds = load_frame_clouds(inputs, stride)
-    q.put({"peak_mb": _peak_mb(), "seconds": time.perf_counter() - t0, "stride": stride,
+    q.put({"peak_mb": _status_mb("VmHWM") - before, "seconds": time.perf_counter() - t0, "stride": stride,
            "points": int(np.prod(clouds.points.shape[:3])), "kept_mb": clouds.nbytes / 2**20})
 
 
@@ -89,17 +88,16 @@ def main() -> None:
     T, H, W = a.frames, a.height, a.width
     with tempfile.TemporaryDirectory(prefix="gcrafter-view-mem-") as tmp:
         npz, mp4 = write_inputs(Path(tmp), T, H, W, not a.no_video)
-        base = _in_child(_imports_only)
         run = _in_child(_load, str(npz), None if mp4 is None else str(mp4), a.max_points)
     whole_mb = T * H * W * 3 * 4 / 2**20
-    extra = run["peak_mb"] - base["peak_mb"]
+    extra = run["peak_mb"]
     rows = [
         ("result", f"{T} x {H} x {W}"),
         ("video", "none" if mp4 is None else "mp4, same size"),
         (f"stride (--max-points {a.max_points})", str(run["stride"])),
         ("points kept", f"{run['points']:,}"),
         ("arrays kept (MB)", f"{run['kept_mb']:.1f}"),
-        ("peak RSS above imports (MB)", f"{extra:.1f}"),
+        ("peak RSS of the load (MB)", f"{extra:.1f}"),
         ("point map read whole, float32 (MB)", f"{whole_mb:.1f}"),
         ("load time (s)", f"{run['seconds']:.1f}"),
     ]
@@ -108,7 +106,7 @@ def main() -> None:
         print(f"{k:<{width}}  {v}")
     print(json.dumps({"frames": T, "height": H, "width": W, "video": mp4 is not None, "stride": run["stride"],
                       "points_kept": run["points"], "kept_mb": round(run["kept_mb"], 1),
-                      "peak_above_imports_mb": round(extra, 1), "whole_point_map_mb": round(whole_mb, 1),
+                      "load_peak_mb": round(extra, 1), "whole_point_map_mb": round(whole_mb, 1),
                       "load_seconds": round(run["seconds"], 1)}))
 
 

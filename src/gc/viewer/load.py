@@ -21,7 +21,7 @@ import numpy as np
 
 from ..export.npz import iter_npz_rows, read_npz_header
 from ..export.ply import read_ply, read_ply_header
-from .scene import FrameClouds, PoseScene, depth_colors, even_subset, thumbnail
+from .scene import FrameClouds, PoseScene, depth_colors, even_subset, thumbnail, thumbnail_size
 
 if TYPE_CHECKING:
     from ..pipeline.sources import FrameSource
@@ -153,7 +153,7 @@ def load_frame_clouds(inputs: ViewInputs, stride: int, progress: Progress | None
     points = np.empty((T, h, w, 3), np.float32)
     mask = np.empty((T, h, w), bool)
     colors = np.empty((T, h, w, 3), np.uint8)
-    images = []
+    images = np.empty((T, *thumbnail_size(H, W, thumbnail_side), 3), np.uint8)
     pm_rows = iter_npz_rows(inputs.result, "point_map")
     mk_rows = iter_npz_rows(inputs.result, "mask") if inputs.has_mask else None
     frames = _video_frames(inputs.video, H, W) if inputs.video is not None else None
@@ -164,13 +164,15 @@ def load_frame_clouds(inputs: ViewInputs, stride: int, progress: Progress | None
         if frames is not None:
             rgb = next(frames)
             colors[t] = rgb[::s, ::s]
-            images.append(thumbnail(rgb, thumbnail_side))
+            images[t] = thumbnail(rgb, thumbnail_side)
         if progress is not None:
             progress(t + 1, T)
     if frames is None:
-        colors[:] = depth_colors(points[..., 2], mask)
-        images = [thumbnail(cv2.resize(c, (W, H), interpolation=cv2.INTER_NEAREST), thumbnail_side) for c in colors]
-    return FrameClouds(points, mask, colors, np.stack(images), s, (H, W))
+        depth_colors(points[..., 2], mask, out=colors)
+        th, tw = images.shape[1:3]
+        for t in range(T):
+            images[t] = cv2.resize(colors[t], (tw, th), interpolation=cv2.INTER_NEAREST)
+    return FrameClouds(points, mask, colors, images, s, (H, W))
 
 
 def _static_cloud(path: Path, max_points: int) -> tuple[np.ndarray, np.ndarray]:

@@ -29,6 +29,7 @@ __all__ = [
     "frame_points",
     "grid_stride",
     "thumbnail",
+    "thumbnail_size",
     "to_world",
     "viewer_frustum_size",
 ]
@@ -96,19 +97,23 @@ def even_subset(n: int, max_count: int) -> np.ndarray:
     return np.linspace(0, n - 1, max_count).round().astype(np.int64)
 
 
-def depth_colors(depth: np.ndarray, mask: np.ndarray, chunk: int = 16) -> np.ndarray:
+def depth_colors(depth: np.ndarray, mask: np.ndarray, out: np.ndarray | None = None, chunk: int = 16) -> np.ndarray:
     """Colours ``[T, h, w, 3]`` uint8 for ``depth [T, h, w]`` without a video: the disparity colour map of
-    ``gcrafter-infer``'s disparity video (inferno over the clip's robust disparity range)."""
+    ``gcrafter-infer``'s disparity video (inferno over the clip's robust disparity range). Written into
+    ``out`` chunk by chunk when given."""
     T = depth.shape[0]
+    out = np.empty((*depth.shape, 3), np.uint8) if out is None else out
 
     def chunks():
         for a in range(0, T, chunk):
             z = torch.from_numpy(np.asarray(depth[a : a + chunk], np.float32))
             m = torch.from_numpy(np.asarray(mask[a : a + chunk], bool))
-            yield torch.where(m, z, z[m].median() if m.any() else torch.ones(())), m
+            yield a, torch.where(m, z, z[m].median() if m.any() else torch.ones(())), m
 
-    dmin, dmax = disparity_range(z for z, _ in chunks())
-    return np.concatenate([colorize_disparity(z, m, dmin, dmax) for z, m in chunks()])
+    dmin, dmax = disparity_range(z for _, z, _ in chunks())
+    for a, z, m in chunks():
+        out[a : a + z.shape[0]] = colorize_disparity(z, m, dmin, dmax)
+    return out
 
 
 def frame_points(
@@ -166,10 +171,17 @@ def viewer_frustum_size(clouds: FrameClouds, c2w: np.ndarray | None = None) -> f
     return frustum_depth(pts, np.eye(4)[None] if c2w is None else c2w)
 
 
+def thumbnail_size(height: int, width: int, max_side: int = 256) -> tuple[int, int]:
+    """``(h, w)`` of :func:`thumbnail` for an ``height x width`` image."""
+    s = max_side / max(height, width)
+    if s >= 1:
+        return height, width
+    return max(1, round(height * s)), max(1, round(width * s))
+
+
 def thumbnail(rgb: np.ndarray, max_side: int = 256) -> np.ndarray:
     """``rgb [H, W, 3]`` uint8 shrunk (area) so that its longer side is at most ``max_side``."""
-    H, W = rgb.shape[:2]
-    s = max_side / max(H, W)
-    if s >= 1:
+    h, w = thumbnail_size(rgb.shape[0], rgb.shape[1], max_side)
+    if (h, w) == rgb.shape[:2]:
         return np.ascontiguousarray(rgb)
-    return cv2.resize(rgb, (max(1, round(W * s)), max(1, round(H * s))), interpolation=cv2.INTER_AREA)
+    return cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA)
