@@ -21,6 +21,8 @@ import numpy as np
 
 from ..export.npz import iter_npz_rows, read_npz_header
 from ..export.ply import read_ply, read_ply_header
+from ..export.prediction import PredictionError
+from ..export.prediction import _intrinsics as npz_intrinsics
 from .scene import FrameClouds, PoseScene, depth_colors, even_subset, thumbnail, thumbnail_size
 
 if TYPE_CHECKING:
@@ -69,14 +71,19 @@ def _check_result(path: Path) -> tuple[int, int, int, bool]:
     return T, H, W, False
 
 
-def _result_intrinsics(path: Path, T: int) -> np.ndarray | None:
+def _result_intrinsics(path: Path, T: int, H: int, W: int) -> np.ndarray | None:
+    """``K [T, 4]`` from the result's ``intrinsics``/``K``/``focal`` (as :func:`gcrafter.export.read_prediction`
+    reads them), or None: then the camera view draws no frustum."""
     with np.load(path, allow_pickle=False) as z:
-        if "intrinsics" not in z.files:
+        key = next((k for k in ("intrinsics", "K", "focal") if k in z.files), None)
+        if key is None:
             return None
-        K = np.asarray(z["intrinsics"], np.float64)
-    if K.shape == (4,):
-        K = np.broadcast_to(K, (T, 4))
-    return np.array(K) if K.shape == (T, 4) and (K[:, :2] > 0).all() else None
+        try:
+            K = npz_intrinsics(z, key, T, H, W, path)
+        except PredictionError as e:
+            log.warning("%s; the camera view draws no frustum", e)
+            return None
+    return K if (K[:, :2] > 0).all() else None
 
 
 def _check_video(path: Path, T: int, H: int, W: int) -> FrameSource:
@@ -121,7 +128,7 @@ def check_inputs(result: str | Path, video: str | Path | None = None, poses: str
     (the frames at the point-map resolution) colour the points."""
     result = Path(result)
     T, H, W, has_mask = _check_result(result)
-    K = _result_intrinsics(result, T)
+    K = _result_intrinsics(result, T, H, W)
     poses = Path(poses) if poses is not None else None
     if poses is not None:
         K = _check_poses(poses, T, H, W)
