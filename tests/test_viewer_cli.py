@@ -75,7 +75,7 @@ def test_good_arguments_reach_the_server(clip, capsys, monkeypatch):
 
 
 def test_address_line_says_who_can_connect():
-    assert "127.0.0.1 only" in view._address_line("127.0.0.1", 8080)
+    assert "local connections only" in view._address_line("127.0.0.1", 8080)
     assert "--host 0.0.0.0" in view._address_line("127.0.0.1", 8080)
     assert "reachable from the network" in view._address_line("0.0.0.0", 8080)
 

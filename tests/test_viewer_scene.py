@@ -120,7 +120,7 @@ def test_world_transform_and_cameras():
     assert frustum_depth(np.zeros((0, 3)), np.tile(np.eye(4), (2, 1, 1))) == 1.0
 
 
-def test_point_size_and_helpers():
+def test_point_size_subsets_and_thumbnails():
     clouds = _clouds()
     np.testing.assert_allclose(default_point_size(clouds, np.array([[FOCAL, FOCAL, 0, 0]])), 4.0 / FOCAL)
     np.testing.assert_allclose(default_point_size(clouds), 4.0 / FOCAL, rtol=0.1)  # pitch from x / z

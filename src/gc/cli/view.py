@@ -81,7 +81,7 @@ def _checked_inputs(args):
 def _address_line(host: str, port: int) -> str:
     shown = f"[{host}]" if ":" in host else host
     if host in LOCAL_HOSTS:
-        return (f"gcrafter-view: http://{shown}:{port}  (listening on {host} only: this computer; "
+        return (f"gcrafter-view: http://{shown}:{port}  (listening on {host}: local connections only; "
                 f"--host 0.0.0.0 serves every network interface)")
     return f"gcrafter-view: http://{shown}:{port}  (listening on {host}: reachable from the network)"
 
