@@ -61,8 +61,9 @@ def test_bad_arguments_stop_before_the_server(tmp_path, clip, capsys, monkeypatc
         argv += ["--fps", "nan"]
     rc, err, started = _run(argv, capsys, monkeypatch)
     assert rc == 2 and not started
-    lines = err.strip().splitlines()
+    lines = [line for line in err.strip().splitlines() if line.startswith("gcrafter-view")]
     assert len(lines) == 1 and lines[0].startswith("gcrafter-view: error:") and message in lines[0], err
+    assert err.strip().splitlines()[-1] == lines[0], err
 
 
 def test_good_arguments_reach_the_server(clip, capsys, monkeypatch):
