@@ -86,16 +86,16 @@ def _result_intrinsics(path: Path, T: int, H: int, W: int) -> np.ndarray | None:
     return K if (K[:, :2] > 0).all() else None
 
 
-def _check_video(path: Path, T: int, H: int, W: int) -> FrameSource:
+def _check_video(path: Path, T: int, H: int, W: int, flag: str = "--video") -> FrameSource:
     from ..pipeline.sources import open_source  # the package imports the inference stack: only with a video
 
     source = open_source(path)  # InputError (a ValueError) names the file
     n = source.count()
     if n != T:
-        raise ValueError(f"--video {path}: {n} frames, but the result has {T}")
+        raise ValueError(f"{flag} {path}: {n} frames, but the result has {T}")
     h, w = source.height, source.width
     if (h, w) != (H, W) and abs(w / h - W / H) > 0.01 * W / H:
-        raise ValueError(f"--video {path}: frames are {w}x{h}, the point map {W}x{H} (aspect ratios differ)")
+        raise ValueError(f"{flag} {path}: frames are {w}x{h}, the point map {W}x{H} (aspect ratios differ)")
     return source
 
 
@@ -136,7 +136,7 @@ def check_inputs(result: str | Path, video: str | Path | None = None, poses: str
     if video is not None:
         source = _check_video(Path(video), T, H, W)
     elif poses is not None and (poses / "images").is_dir():
-        source = _check_video(poses / "images", T, H, W)
+        source = _check_video(poses / "images", T, H, W, flag="--poses")
         log.info("colours from %s", poses / "images")
     return ViewInputs(result, T, H, W, has_mask, source, poses, K)
 
