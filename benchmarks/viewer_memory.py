@@ -33,7 +33,6 @@ def _status_mb(key: str) -> float:
 
 
 def _load(q, npz: str, video: str | None, max_points: int) -> None:
-    import gcrafter.pipeline.sources  # noqa: F401 - what check_inputs imports with a video
     from gcrafter.viewer.load import check_inputs, load_frame_clouds
     from gcrafter.viewer.scene import grid_stride
 

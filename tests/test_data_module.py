@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 
@@ -13,9 +14,11 @@ import webdataset as wds
 from data_prep.build import BuildOptions
 from data_prep.shards.codec import decode_depth, decode_depth_png, encode_depth, encode_depth_png
 from data_prep.shards.writer import AtomicShardWriter
+from data_prep.synthetic import ensure_synthetic_shards
 from gcrafter.data.datamodule import ShardDataModule
-from gcrafter.data.pipeline import SKIPPED, split_urls
-from gcrafter.data.shards import ShardsNotFound, ensure_synthetic_shards
+from gcrafter.data.shards import ShardsNotFound
+from gcrafter.data.stream import SKIPPED, _Filler, _Job, split_urls
+from gcrafter.data.tario import tar_samples
 from gcrafter.geometry import clip_scale, depth_to_points
 from tests.data_fixtures import build_fake
 
@@ -54,7 +57,7 @@ def _dm(root, **kw):
 
 def _check_contract(b, B, T, h, w):
     assert b["rgb"].dtype == torch.uint8 and b["rgb"].shape == (B, T, 3, h, w)
-    assert b["depth"].dtype == torch.float16 and b["depth"].shape == (B, T, h, w)
+    assert b["depth"].dtype == torch.float32 and b["depth"].shape == (B, T, h, w)
     assert b["mask"].dtype == torch.bool and b["mask"].shape == (B, T, h, w)
     assert b["K"].dtype == torch.float32 and b["K"].shape == (B, T, 4)
     assert isinstance(b["key"], list) and len(b["key"]) == B and all(k.startswith("fake/seq_") for k in b["key"])
@@ -116,13 +119,25 @@ def test_augmentation_and_downscale_keep_geometry_exact(shards):
             v, u = np.mgrid[0:8, 0:16].astype(np.float64)
             uc = (u - Ka[2].item()) / Ka[0].item() * K[0] + K[2]
             vc = (v - Ka[3].item()) / Ka[1].item() * K[1] + K[3]
-            # ... and holds the depth of the nearest source pixel (exact half-pixel ties round up; the 1e-4
-            # absorbs float32 K, far below the 1/(2 * width) spacing of the sample positions)
+            # ... and holds the depth there: bilinear where the 2x2 source samples are valid and within 5% of
+            # each other, else within 5% of the nearest source pixel; valid where that pixel is (exact
+            # half-pixel ties round up; the 1e-4 absorbs float32 K, far below the sample spacing)
             row = np.clip(np.floor(vc + 0.5 + 1e-4).astype(int), 0, 15)
             near = z[row, np.clip(np.floor(uc + 0.5 + 1e-4).astype(int), 0, 31)]
+            x, y = np.clip(uc, 0, 31), np.clip(vc, 0, 15)
+            c0, r0 = np.floor(x).astype(int), np.floor(y).astype(int)
+            c1, r1 = np.minimum(c0 + 1, 31), np.minimum(r0 + 1, 15)
+            wx, wy = x - c0, y - r0
+            quad = np.stack([z[r0, c0], z[r0, c1], z[r1, c0], z[r1, c1]])  # [4, 8, 16]
+            bilinear = ((1 - wy) * ((1 - wx) * quad[0] + wx * quad[1]) + wy * ((1 - wx) * quad[2] + wx * quad[3]))
+            smooth = (quad.min(0) > 0) & (quad.max(0) - quad.min(0) <= 0.05 * quad.min(0))
             d = b["depth"][i, 0].double()
-            scale = near[near > 0].mean() / d[torch.from_numpy(near > 0)].mean().item()
-            np.testing.assert_allclose(d.numpy() * scale, near, rtol=3e-3, atol=1e-6)
+            np.testing.assert_array_equal(d.numpy() > 0, near > 0)
+            scale = bilinear[smooth].mean() / d[torch.from_numpy(smooth)].mean().item()
+            np.testing.assert_allclose(d.numpy()[smooth] * scale, bilinear[smooth], rtol=3e-3)
+            edge = ~smooth & (near > 0)
+            assert np.all(np.abs(d.numpy()[edge] * scale - near[edge]) <= 0.05 * near[edge] * 1.003)
+            near = np.where(smooth, bilinear, np.where(near > 0, d.numpy() * scale, 0.0))  # the depth held
             # so depth_to_points of the augmented frame equals the source geometry mapped through the crop
             P = depth_to_points(d * scale, Ka).numpy()
             expect = np.stack([(uc - K[2]) / K[0] * near, (vc - K[3]) / K[1] * near, near], -1)
@@ -156,7 +171,7 @@ def test_priors_are_decoded_with_the_clip_scale(tmp_path):
 
     _rewrite(tmp_path / "s", add_prior)
     b = next(iter(_dm(tmp_path / "s", num_frames=(2, 2)).train_dataloader()))
-    assert b["prior_depth"].dtype == torch.float16 and b["prior_depth"].shape == b["depth"].shape
+    assert b["prior_depth"].dtype == torch.float32 and b["prior_depth"].shape == b["depth"].shape
     assert b["prior_mask"].dtype == torch.bool and torch.equal(b["prior_mask"], b["mask"])
     assert b["prior_nf"].dtype == torch.float32 and b["prior_nf"].shape == (3, 2, 2)
     m = b["mask"]
@@ -183,14 +198,14 @@ def test_corrupt_members_are_skipped_counted_and_logged(tmp_path, caplog):
     truncated = tmp_path / "s" / "fake" / "train-000002.tar"
     truncated.write_bytes(truncated.read_bytes()[:2000])
     SKIPPED.reset()
-    with caplog.at_level(logging.WARNING, logger="gcrafter.data.pipeline"):
+    with caplog.at_level(logging.WARNING, logger="gcrafter.data.stream"):
         batches = list(_dm(tmp_path / "s", num_frames=(CLIP, CLIP), epoch_batches=12).train_dataloader())
     assert len(batches) == 12
     for b in batches:
         assert "seq_0/000000" not in b["key"] and "seq_1/000004" not in b["key"]
     assert SKIPPED.counts["CorruptMember"] >= 2
     assert SKIPPED.counts["tar_error"] >= 1
-    assert "skipped sample" in caplog.text and "undecodable" in caplog.text
+    assert "skipped sample" in caplog.text and "is not complete" in caplog.text
     assert tuple(batches[-1]["data_skipped"]) == (-1, SKIPPED.total())  # the main process's running count
 
     # with workers, each batch names its worker and that worker's count: the task sums the latest per worker
@@ -269,6 +284,16 @@ def test_ensure_synthetic_builds_once(tmp_path):
     assert b["depth"].shape == (2, 2, 12, 24) and b["key"][0].startswith("synthetic/scene_0000/")
 
 
+def test_the_module_builds_synthetic_shards_through_the_given_callable(tmp_path):
+    build = functools.partial(ensure_synthetic_shards, sequences=1, frames=2, val_sequences=1, height=24, width=48)
+    dm = ShardDataModule(root=str(tmp_path), datasets={"synthetic": 1}, batch_size=1, num_workers=0,
+                         num_frames=(2, 2), epoch_batches=1, build_synthetic=build)
+    dm.prepare_data()
+    assert next(iter(dm.train_dataloader()))["depth"].shape == (1, 2, 24, 48)
+    with pytest.raises(ValueError, match="build_synthetic must be a callable"):
+        ShardDataModule(root=str(tmp_path), build_synthetic=True)
+
+
 def test_bad_arguments_name_the_key(shards):
     with pytest.raises(ValueError, match="num_frames"):
         _dm(shards, num_frames=(3, 2))
@@ -280,21 +305,39 @@ def test_bad_arguments_name_the_key(shards):
         _dm(shards, random_resize=(0.5, 1.0)).train_dataloader()
 
 
-def test_retain_freed_memory_is_applied_once_where_glibc_allows():
-    import ctypes.util
-    import platform
-
-    from gcrafter.data.malloc_tuning import retain_freed_memory
-
-    applied = retain_freed_memory()
-    if platform.system() == "Linux" and ctypes.util.find_library("c") and platform.libc_ver()[0] == "glibc":
-        assert applied is True
-    assert retain_freed_memory() is applied  # idempotent
+KEYS = ("rgb", "depth", "mask", "K")
 
 
-def test_retain_memory_switch_reaches_the_stream(tmp_path):
-    opts = BuildOptions(clip_len=CLIP, height=16, width=32, shard_frames=8, progress=False)
-    build_fake(tmp_path, out=tmp_path / "s", opts=opts, n_seq=2, n_frames=8)
-    dm = _dm(tmp_path / "s", retain_memory=False)
-    assert dm.train_stream().retain_memory is False
-    assert _dm(tmp_path / "s").train_stream().retain_memory is True
+def _same(a, b):
+    return a["key"] == b["key"] and all(torch.equal(a[k], b[k]) for k in KEYS)
+
+
+@pytest.mark.parametrize("mode", ["image", "clip"])
+def test_worker_batches_do_not_depend_on_loader_settings_and_stay_intact_when_kept(shards, mode):
+    nf = (1, 1) if mode == "image" else (2, 4)
+    kw = dict(num_frames=nf, num_workers=2, epoch_batches=10, pin_memory=False)
+    kept = list(_dm(shards, persistent_workers=False, prefetch_factor=2, **kw).train_dataloader())
+    other = list(_dm(shards, persistent_workers=True, prefetch_factor=4, **kw).train_dataloader())
+    assert len(kept) == len(other) == 10
+    assert all(_same(a, b) for a, b in zip(kept, other))  # the consumer kept every batch while workers went on
+    for b in kept:
+        assert b["rgb"].shape[2] == 3 and b["rgb"].stride()[-1] != 1  # the channels-last view
+
+
+def test_persistent_workers_give_the_same_batches_every_run_and_new_ones_every_epoch(shards):
+    loaders = [_dm(shards, num_frames=(2, 4), num_workers=2, epoch_batches=6, persistent_workers=True,
+                   pin_memory=False).train_dataloader() for _ in range(2)]
+    epochs = []
+    for _ in range(3):
+        got, want = list(loaders[0]), list(loaders[1])
+        assert len(got) == 6 and all(_same(a, b) for a, b in zip(got, want))
+        epochs.append([b["key"] for b in got])
+    assert epochs[0] != epochs[1] != epochs[2]
+
+
+def test_a_broken_clip_without_replacement_shrinks_the_batch(shards):
+    url = sorted(str(p) for p in (shards / "fake").glob("train-*.tar"))[0]
+    good = next(iter(tar_samples([{"url": url}], lambda e: True)))
+    broken = {k: v for k, v in good.items() if not k.endswith("depth.png")}  # no depth members
+    batch = _Filler(None, "ignore").fill([_Job(good, [0, 1], 1.0), _Job(broken, [0, 1], 1.0)], None, 2)
+    assert batch["depth"].shape[:2] == (1, 2) and batch["rgb"].shape[:2] == (1, 2) and len(batch["key"]) == 1

@@ -32,7 +32,7 @@ def compact_batch(B: int = 2, T: int = 1, H: int = 32, W: int = 64, seed: int = 
         d = torch.stack(clip_d)
         m = torch.stack(clip_m)
         scale = d[m].mean()
-        depth.append((d / scale).half())
+        depth.append((d / scale).float())  # float32, the batch contract
         mask.append(m)
         rgb.append(torch.stack(clip_rgb))
         K.append(torch.tensor([[f, f, (W - 1) / 2, (H - 1) / 2]] * T))
@@ -135,7 +135,7 @@ def compose_vae(overrides: list[str], hydra_node: bool = True):
 
 def build_tiny_shards(root) -> str:
     """Synthetic schema-v1 shards at 32x64 (2 train + 1 val sequence of 6 frames) under ``root``."""
-    from gcrafter.data.shards import ensure_synthetic_shards
+    from data_prep.synthetic import ensure_synthetic_shards
 
     ensure_synthetic_shards(root, sequences=2, frames=6, val_sequences=1, seed=0, height=32, width=64)
     return str(root)

@@ -14,7 +14,6 @@ import zipfile
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -23,10 +22,8 @@ from ..export.npz import iter_npz_rows, read_npz_header
 from ..export.ply import read_ply, read_ply_header
 from ..export.prediction import PredictionError
 from ..export.prediction import _intrinsics as npz_intrinsics
+from ..media.frames import FrameSource, open_source
 from .scene import FrameClouds, PoseScene, depth_colors, even_subset, thumbnail, thumbnail_size
-
-if TYPE_CHECKING:
-    from ..pipeline.sources import FrameSource
 
 __all__ = ["ViewInputs", "check_inputs", "load_frame_clouds", "load_pose_scene"]
 
@@ -87,8 +84,6 @@ def _result_intrinsics(path: Path, T: int, H: int, W: int) -> np.ndarray | None:
 
 
 def _check_video(path: Path, T: int, H: int, W: int, flag: str = "--video") -> FrameSource:
-    from ..pipeline.sources import open_source  # the package imports the inference stack: only with a video
-
     source = open_source(path)  # InputError (a ValueError) names the file
     n = source.count()
     if n != T:
