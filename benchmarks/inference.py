@@ -1,8 +1,14 @@
-"""Inference cost per stage (the paper's limitations table): seconds per frame and peak memory.
+"""Inference cost per stage (the paper's limitations table): seconds per frame and peak memory; with
+``--compare``, our pipeline side by side with the released pipeline's restatement.
 
     python benchmarks/inference.py [--device cpu] [--size tiny] [--height 64 --width 128] [--frames 16]
                                    [--variant determ] [--window 110 --overlap 25] [--decode-chunk-size 8]
     python benchmarks/inference.py --device cuda --size full --height 576 --width 1024 --frames 110 --variant diff
+    python benchmarks/inference.py --compare [--variants determ,diff] [--repeats 5] [--lean] [--compile] ...
+
+``--compare`` (see :mod:`inference_compare`) runs ours and ``tests/released_reference.py`` on the same components,
+frames, prior and settings, interleaved, and ends with ``ratio_vs_released`` (ours / released median wall time,
+``determ``) and ``ratio_vs_released_diff``.
 
 Stages: ``prior`` (the per-frame prior and its post-processing; here the weight-free ``flat`` prior, so MoGe's own
 cost is not included), ``encode`` (CLIP embeddings, SVD video latents, prior latents), ``unet`` (one pass for
@@ -23,33 +29,14 @@ import time
 from pathlib import Path
 
 import torch
-from diffusers import AutoencoderKLTemporalDecoder, EulerDiscreteScheduler
+from full_size import full_components
 
 from gcrafter.cli.infer import DTYPES
-from gcrafter.models import PointMapVAE
-from gcrafter.models.conditioning import ClipFrameEncoder
 from gcrafter.models.priors import get_prior
-from gcrafter.models.svd_vae import SVD_XT_VAE_CONFIG
-from gcrafter.models.unet import UNetSpatioTemporalConditionModelVid2vid
 from gcrafter.pipeline import GeometryCrafterPipeline, InferenceOptions, TensorSource
-from gcrafter.pipeline.components import UNET_IN_CHANNELS, Components, load_components
+from gcrafter.pipeline.components import load_components
 from gcrafter.pipeline.profiling import STAGES
-from gcrafter.pipeline.tiny import SVD_XT_SCHEDULER_CONFIG, write_tiny_components
-
-# stabilityai/stable-video-diffusion-img2vid-xt image_encoder/config.json (architecture only)
-CLIP_VIT_H_CONFIG = {
-    "hidden_size": 1280, "intermediate_size": 5120, "projection_dim": 1024, "num_hidden_layers": 32,
-    "num_attention_heads": 16, "image_size": 224, "patch_size": 14, "hidden_act": "gelu",
-}
-
-
-def full_components(variant: str) -> Components:
-    """The released architectures with random weights (diffusers' UNet defaults are SVD-xt's)."""
-    torch.manual_seed(0)
-    unet = UNetSpatioTemporalConditionModelVid2vid(in_channels=UNET_IN_CHANNELS[variant])
-    clip = ClipFrameEncoder.tiny(CLIP_VIT_H_CONFIG)  # any config: random weights, CLIP's default normalisation
-    return Components(AutoencoderKLTemporalDecoder(**SVD_XT_VAE_CONFIG), clip,
-                      EulerDiscreteScheduler(**SVD_XT_SCHEDULER_CONFIG), unet, PointMapVAE(), variant)
+from gcrafter.pipeline.tiny import write_tiny_components
 
 
 def main() -> None:
@@ -67,9 +54,19 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=5)
     ap.add_argument("--low-memory", action="store_true")
     ap.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    ap.add_argument("--compare", action="store_true", help="ours vs the released restatement, interleaved")
+    ap.add_argument("--variants", default="determ,diff", help="--compare: variants to run")
+    ap.add_argument("--repeats", type=int, default=5, help="--compare: timed runs of each pipeline")
+    ap.add_argument("--lean", action="store_true", help="--compare: also ours in the memory-lean mode")
+    ap.add_argument("--compile", action="store_true", help="--compare: also ours with torch.compile")
     args = ap.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
+    if args.compare:
+        from inference_compare import compare
+
+        compare(args)
+        return
     device = torch.device(args.device)
     dtype = DTYPES.get(args.dtype, torch.float16 if device.type == "cuda" else torch.float32)
 
@@ -78,7 +75,7 @@ def main() -> None:
         if args.size == "tiny":
             comps = load_components(*write_tiny_components(Path(tmp)), variant=args.variant)
         else:
-            comps = full_components(args.variant)
+            comps = full_components(args.variant, device)
         pipe = GeometryCrafterPipeline(comps, device, dtype)
     build_s = time.perf_counter() - t0
     prior = get_prior("flat")
