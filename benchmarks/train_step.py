@@ -27,6 +27,7 @@ configuration that runs out of memory is reported as such. The last line is one 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import functools
 import inspect
 import json
@@ -148,7 +149,10 @@ def worker(args) -> dict:
     device = torch.device(args.device)
     workdir = Path(args.workdir)
     stage = args.stage
-    task = build_task(stage, args, workdir).to(device)
+    # stage-1 networks are initialised on the GPU itself (a 1.5 B UNet initialises in seconds there)
+    with torch.device(device) if device.type == "cuda" and stage in ("vae1", "unet1") else contextlib.nullcontext():
+        task = build_task(stage, args, workdir)
+    task = task.to(device)
     task.train()
     params = task.trainable_parameters()
     opt = task.configure_optimizers()

@@ -3,7 +3,7 @@
     gcrafter-infer VIDEO --out DIR [--model-dir D] [--svd-dir S] [--variant {diff,determ}] [--prior {moge,flat}]
                    [--height H --width W | --max-res N] [--downsample-ratio R] [--window 110 --overlap 25]
                    [--decode-chunk-size 8] [--steps 5] [--seed 42] [--process-length -1 --process-stride 1]
-                   [--low-memory] [--device D] [--dtype T] [--ply-every K] [--tiny-random]
+                   [--low-memory] [--lean] [--compile] [--device D] [--dtype T] [--ply-every K] [--tiny-random]
     gcrafter-infer --benchmark BENCH/NAME --out PRED [...]     # <PRED>/<NAME>/<seq>/<st>_<ed>_rgb.npz, resumable
     gcrafter-infer --write-tiny-models DIR                     # DIR/model + DIR/svd, tiny random, released layouts
 
@@ -100,9 +100,14 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--process-length", type=int, default=-1)
     f.add_argument("--process-stride", type=int, default=1)
     f.add_argument("--low-memory", action="store_true", help="keep priors and intermediates on the CPU")
-    f.add_argument("--prior-cache", choices=("recompute", "disk"), default="recompute",
-                   help="long videos: run the prior again in the second pass, or cache it on disk")
+    f.add_argument("--prior-cache", choices=("auto", "memory", "disk", "recompute"), default="auto",
+                   help="long videos: keep the first pass's prior in memory or on disk, or run it again "
+                        "(auto: memory up to 4 GiB, else recompute)")
     f.add_argument("--tmp-dir", help="folder for temporary memory maps (default: system temp)")
+    s = p.add_argument_group("speed (GPU)")
+    s.add_argument("--compile", action="store_true", help="torch.compile the UNet and the point-map decoder")
+    s.add_argument("--lean", action="store_true",
+                   help="memory-lean mode: networks on the GPU only while they run, intermediates on the CPU")
     o = p.add_argument_group("outputs")
     o.add_argument("--ply-every", type=int, default=25, help="write a PLY every K-th frame (0: none)")
     o.add_argument("--no-disparity-video", action="store_true")
@@ -134,7 +139,8 @@ def load_pipeline(args, tmp: Path) -> GeometryCrafterPipeline:
     else:
         model_dir, svd_dir = Path(args.model_dir), args.svd_dir
     device, dtype = _device_dtype(args)
-    return GeometryCrafterPipeline.from_pretrained(model_dir, svd_dir, variant=args.variant, device=device, dtype=dtype)
+    pipe = GeometryCrafterPipeline.from_pretrained(model_dir, svd_dir, variant=args.variant, device=device, dtype=dtype)
+    return pipe.compile() if args.compile else pipe
 
 
 def load_prior(args):
@@ -192,6 +198,7 @@ def run_video(
         height=h, width=w, window_size=args.window, overlap=args.overlap, decode_chunk_size=args.decode_chunk_size,
         num_inference_steps=args.steps, guidance_scale=args.guidance_scale, force_fixed_focal=focal == "fixed",
         low_memory=args.low_memory, prior_cache=args.prior_cache, tmp_dir=args.tmp_dir, progress=not args.quiet,
+        lean=args.lean,
     )
     torch.manual_seed(args.seed)
     gen = torch.Generator(pipe.device).manual_seed(args.seed)

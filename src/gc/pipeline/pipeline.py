@@ -16,8 +16,15 @@ Memory is bounded by one window: frames are read in chunks, conditioning is comp
 needs and dropped when no later window needs them, and final latents are decoded as soon as the next window can
 no longer change them. A video that fits in one window runs in one pass with exactly the released whole-video
 operations. A longer one takes two passes: the first runs the prior to gather its whole-video statistics, the
-second runs the windows (the prior again, or its cached output with ``prior_cache="disk"``); with one focal
-for the whole video the decoded depth waits in a temporary memory map until the focal is known.
+second runs the windows on the prior's output kept from the first pass (in host memory when it fits in
+``PRIOR_MEMORY_BYTES``, else the prior runs again; ``prior_cache`` chooses); with one focal for the whole video
+the decoded depth waits in a temporary memory map until the focal is known.
+
+Precision and speed (GPU): the UNet, CLIP and the SVD VAE encoder run in ``dtype`` (fp16 by default on CUDA, as
+released); the point-map VAE always runs in float32 (as released). Attention goes through PyTorch's
+``scaled_dot_product_attention`` (flash / memory-efficient kernels on CUDA). :meth:`GeometryCrafterPipeline.compile`
+compiles the UNet and the point-map decoder. ``InferenceOptions(lean=True)`` keeps every network on the GPU only
+while it runs and chunks the UNet's feed-forward layers (see ``docs/inference.md`` for its peak memory).
 """
 
 from __future__ import annotations
@@ -52,17 +59,21 @@ from gcrafter.models.prior_post import (
     sanitize_prior,
 )
 
+from .acceleration import resident, use_sdpa_attention
 from .components import Components, load_components
 from .profiling import StageTimer
 from .resize import resize_video
 from .sources import FrameSource, TensorSource
 from .stitching import LatentStitcher, WindowPlan, plan_windows, renoise_overlap, rotate_noise
+from .window_buffer import WindowBuffer
 
 __all__ = ["GeometryCrafterPipeline", "InferenceOptions", "InferenceResult", "ResultChunk"]
 
 log = logging.getLogger(__name__)
 
 Prior = Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
+PRIOR_CACHES = ("auto", "memory", "disk", "recompute")
+PRIOR_MEMORY_BYTES = 4 * 2**30  # prior_cache="auto": keep the first pass's prior in host memory up to this size
 
 
 @dataclass
@@ -71,8 +82,11 @@ class InferenceOptions:
 
     ``whole_video``: None picks one pass when the video fits in one window (exact whole-video statistics) and
     two streamed passes otherwise; True forces the whole-video path (all frames in memory), False streaming.
-    ``prior_cache``: for streamed videos, ``"recompute"`` runs the prior again in the second pass, ``"disk"``
-    keeps its raw output in a temporary memory map (16 bytes per pixel) instead.
+    ``prior_cache``: for streamed videos, ``"memory"`` keeps the prior's raw output of the first pass in host
+    memory (13 bytes per input pixel), ``"disk"`` in a temporary memory map, ``"recompute"`` runs the prior again
+    in the second pass; ``"auto"`` is ``memory`` up to ``PRIOR_MEMORY_BYTES``, else ``recompute``.
+    ``lean``: the memory-lean mode (implies ``low_memory``): each network is on the device only while it runs, the
+    UNet's feed-forward layers run in chunks of frames; same outputs, more host-device traffic.
     """
 
     height: int | None = None
@@ -88,7 +102,8 @@ class InferenceOptions:
     use_extract_interp: bool = False
     low_memory: bool = False
     whole_video: bool | None = None
-    prior_cache: str = "recompute"
+    prior_cache: str = "auto"
+    lean: bool = False
     tmp_dir: str | None = None
     progress: bool = True
 
@@ -117,23 +132,26 @@ def _bar(total: int, desc: str, enabled: bool) -> tqdm:
 class GeometryCrafterPipeline:
     """Video -> point maps with the released determ / diff pipelines (see the module docstring).
 
-    ``device``: where the networks run; ``dtype``: UNet and CLIP precision (fp16/bf16 on a GPU). Both VAEs always
-    run in float32 (the released pipeline upcasts the SVD VAE and keeps the point-map VAE in fp32).
+    ``device``: where the networks run; ``dtype``: precision of the UNet, CLIP and the SVD VAE encoder (None:
+    fp16 on CUDA, as released, float32 elsewhere). The point-map VAE always runs in float32 (as released).
     """
 
-    def __init__(self, components: Components, device: str | torch.device = "cpu", dtype: torch.dtype = torch.float32):
+    def __init__(self, components: Components, device: str | torch.device = "cpu", dtype: torch.dtype | None = None):
         if getattr(components.point_map_vae, "representation", "decoupled") != "decoupled":
             raise ValueError("the inference pipeline needs a decoupled point-map VAE (heads imap, log z, mask); "
                              "got the cuboid ablation")
         self.variant = components.variant
         self.device = torch.device(device)
+        dtype = dtype or (torch.float16 if self.device.type == "cuda" else torch.float32)
         self.dtype = dtype
-        self.vae = components.vae.to(self.device, torch.float32)
+        self.vae = components.vae.to(self.device, dtype)  # released: the fp16 SVD VAE encodes in fp16 on GPUs
         self.point_map_vae = components.point_map_vae.to(self.device, torch.float32)
         self.clip = components.clip.to(self.device)
         self.clip.image_encoder.to(dtype)
         self.unet = components.unet.to(self.device, dtype)
+        use_sdpa_attention(self.unet, self.point_map_vae)
         self.scheduler = components.scheduler
+        self.compiled = False
         self.timer = StageTimer(self.device)
         self.prior_nonfinite = 0  # prior points marked invalid because they were not finite
         self.max_buffered_frames = 0  # most frames of conditioning held at once in the last run
@@ -153,6 +171,18 @@ class GeometryCrafterPipeline:
         dev = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
         dt = dtype or (torch.float16 if dev.type == "cuda" else torch.float32)
         return cls(load_components(model_dir, svd_dir, variant), dev, dt)
+
+    def compile(self, **kwargs) -> GeometryCrafterPipeline:
+        """``torch.compile`` the UNet's and the point-map decoder's forward (``kwargs`` go to ``torch.compile``).
+
+        Compilation happens on the first call with each new input shape (a shorter last window or decode chunk
+        compiles once more); the benchmark reports that warm-up separately.
+        """
+        if not self.compiled:
+            self.unet.forward = torch.compile(self.unet.forward, **kwargs)
+            self.point_map_vae.decoder.forward = torch.compile(self.point_map_vae.decoder.forward, **kwargs)
+            self.compiled = True
+        return self
 
     @property
     def denoiser(self) -> EDMDenoiser:
@@ -225,8 +255,10 @@ class GeometryCrafterPipeline:
                              "(the models' total downsampling; see gcrafter.pipeline.processing_size)")
         if opts.decode_chunk_size < 1:
             raise ValueError(f"--decode-chunk-size must be >= 1, got {opts.decode_chunk_size}")
-        if opts.prior_cache not in ("recompute", "disk"):
-            raise ValueError(f"prior_cache must be 'recompute' or 'disk', got {opts.prior_cache!r}")
+        if opts.prior_cache not in PRIOR_CACHES:
+            raise ValueError(f"--prior-cache must be one of {', '.join(PRIOR_CACHES)}, got {opts.prior_cache!r}")
+        if opts.lean:
+            opts = replace(opts, low_memory=True)
         plan = plan_windows(T, opts.window_size, opts.overlap)
         whole = opts.whole_video if opts.whole_video is not None else len(plan.spans) == 1
         self.timer.reset()
@@ -234,9 +266,18 @@ class GeometryCrafterPipeline:
         self.max_buffered_frames = 0
         log.info("%d frames %dx%d, processing %dx%d, %d window(s) of %d (overlap %d), %s, %s", T, H, W, h, w,
                  len(plan.spans), plan.window, plan.overlap, self.variant, "one pass" if whole else "two passes")
+        offload = [self.unet, self.clip] if opts.lean and self.device.type == "cuda" else []
         with tempfile.TemporaryDirectory(prefix="gcrafter-", dir=opts.tmp_dir) as tmp:
-            run = _Run(self, source, prior, opts, plan, (h, w), whole, Path(tmp))
-            yield from run.results(generator)
+            try:
+                for m in offload:  # lean: on the device only while they run (see acceleration.resident)
+                    m.to("cpu")
+                if offload:
+                    torch.cuda.empty_cache()
+                run = _Run(self, source, prior, opts, plan, (h, w), whole, Path(tmp))
+                yield from run.results(generator)
+            finally:
+                for m in offload:
+                    m.to(self.device)
         if self.prior_nonfinite:
             log.warning("prior: %d non-finite points were marked invalid", self.prior_nonfinite)
 
@@ -268,6 +309,14 @@ class _Run:
             self.p.prior_nonfinite += bad
         return points, mask
 
+    def prior_cache_mode(self) -> str:
+        """Where a streamed run keeps the first pass's prior: ``memory``, ``disk`` or nowhere (``recompute``)."""
+        mode = self.opts.prior_cache
+        if mode == "auto":
+            nbytes = self.plan.num_frames * self.H * self.W * 13  # float32 points + bool mask
+            mode = "memory" if nbytes <= PRIOR_MEMORY_BYTES else "recompute"
+        return mode
+
     def prior_pass(self) -> tuple[PriorStats, Iterator]:
         """Statistics, and an iterator of ``(frames, points, mask)`` chunks for the second stage."""
         C, T = self.C, self.plan.num_frames
@@ -288,10 +337,12 @@ class _Run:
             it = ((f, all_p[a:b], all_m[a:b]) for f, a, b in zip(frames, bounds[:-1], bounds[1:]))
             return stats, it
         acc = PriorStatsAccumulator()
-        cache = None
-        if self.opts.prior_cache == "disk":
+        cache, mode = None, self.prior_cache_mode()
+        if mode == "disk":
             cache = (np.lib.format.open_memmap(self.tmp / "prior_points.npy", "w+", np.float32, (T, self.H, self.W, 3)),
                      np.lib.format.open_memmap(self.tmp / "prior_mask.npy", "w+", np.bool_, (T, self.H, self.W)))
+        elif mode == "memory":
+            cache = (np.empty((T, self.H, self.W, 3), np.float32), np.empty((T, self.H, self.W), np.bool_))
         start = 0
         for chunk in self.source.chunks(C):
             p, m = self.run_prior(chunk)
@@ -311,8 +362,9 @@ class _Run:
             for chunk in self.source.chunks(C):
                 n = chunk.shape[0]
                 if cache is not None:
-                    p = torch.from_numpy(np.array(cache[0][s : s + n])).to(self.work)
-                    m = torch.from_numpy(np.array(cache[1][s : s + n])).to(self.work)
+                    take = np.array if mode == "disk" else np.asarray  # copy out of the memory map only
+                    p = torch.from_numpy(take(cache[0][s : s + n])).to(self.work)
+                    m = torch.from_numpy(take(cache[1][s : s + n])).to(self.work)
                 else:
                     p, m = self.run_prior(chunk)
                 s += n
@@ -377,33 +429,19 @@ class _Run:
         p, opts, plan = self.p, self.opts, self.plan
         stats, chunk_iter = self.prior_pass()
 
-        # conditioning buffer over frames [buf_start, buf_start + len)
-        buf = {"v": [], "p": [], "e": []}
-        state = {"start": 0, "end": 0}
+        # conditioning (video latents, prior latents, CLIP embeddings) of the frames the windows still need
+        buf = WindowBuffer(plan.window + self.C)
         enc_bar = _bar(plan.num_frames, "encode", opts.progress)
 
         def take(s: int, e: int):
-            while state["end"] < e:
-                frames, pts, msk = next(chunk_iter)
-                v, pl, em = self.encode_chunk(frames, pts, msk, stats)
-                buf["v"].append(v)
-                buf["p"].append(pl)
-                buf["e"].append(em)
-                state["end"] += frames.shape[0]
-                enc_bar.update(frames.shape[0])
-                p.max_buffered_frames = max(p.max_buffered_frames, state["end"] - state["start"])
-            cat = {k: torch.cat(x) for k, x in buf.items()}
-            a, b = s - state["start"], e - state["start"]
-            return (cat["v"][a:b][None].to(p.device), cat["p"][a:b][None].to(p.device), cat["e"][a:b][None].to(p.device))
-
-        def release(before: int):
-            drop = before - state["start"]
-            if drop <= 0:
-                return
-            for k in buf:
-                cat = torch.cat(buf[k])
-                buf[k] = [cat[drop:]]
-            state["start"] = before
+            if buf.end < e:
+                with resident(p.clip, p.device, opts.lean):
+                    while buf.end < e:
+                        frames, pts, msk = next(chunk_iter)
+                        buf.append(*self.encode_chunk(frames, pts, msk, stats))
+                        enc_bar.update(frames.shape[0])
+                        p.max_buffered_frames = max(p.max_buffered_frames, len(buf))
+            return [x.to(p.device) for x in buf.window(s, e)]  # [1, n, ...] views (copies with low_memory)
 
         ov, stride = plan.overlap, plan.stride
         noise = None
@@ -414,7 +452,7 @@ class _Run:
                         leave=False, dynamic_ncols=True)
         for k, (s, e) in enumerate(plan.spans):
             vlat, plat, emb = take(s, e)
-            with self.timer.stage("unet"):
+            with self.timer.stage("unet"), resident(p.unet, p.device, opts.lean):
                 if ids is None:
                     ids = added_time_ids(1, p.unet, (7.0, 127.0, opts.noise_aug_strength), dtype=emb.dtype,
                                          device=p.device)  # [1, 3]
@@ -432,7 +470,7 @@ class _Run:
                 else:
                     lat = p.denoiser.deterministic(plat, vlat, emb, ids)  # -F(cat[prior, video]; 1.6378)
             stitcher.add(lat.to(self.work))
-            release(plan.spans[k + 1][0] if k + 1 < len(plan.spans) else e)
+            buf.release(plan.spans[k + 1][0] if k + 1 < len(plan.spans) else e)
             unet_bar.update(1)
             n_final = plan.final_before(k) - stitcher.emitted
             if n_final > 0:

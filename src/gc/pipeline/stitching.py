@@ -122,8 +122,9 @@ class LatentStitcher:
                 self._weights = blend_weights(ov, device=latents.device)
             n = self.pending.shape[1]
             blended = latents[:, :ov] * self._weights + self.pending[:, n - ov :] * (1 - self._weights)
-            self.pending = torch.cat([self.pending[:, : n - ov], blended.to(self.pending.dtype)], dim=1)
-        self.pending = torch.cat([self.pending, latents[:, ov:]], dim=1)
+            self.pending = torch.cat([self.pending[:, : n - ov], blended.to(self.pending.dtype), latents[:, ov:]], dim=1)
+        else:
+            self.pending = torch.cat([self.pending, latents], dim=1)
 
     def pop(self, n: int) -> torch.Tensor:
         """Remove and return the first ``n`` pending frames ``[B, n, C, h, w]``."""
