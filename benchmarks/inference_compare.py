@@ -83,7 +83,7 @@ class _Runner:
             torch.cuda.empty_cache()
             torch.cuda.reset_peak_memory_stats(self.device)
         _sync(self.device)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         if which == "released":
             o = self.opts
             pts, mask = self.ref(frames, self.pipe.point_map_vae, prior, height=o.height, width=o.width,
@@ -95,7 +95,7 @@ class _Runner:
         _sync(self.device)
         wall = time.perf_counter() - t0
         out = self.probe.snapshot(wall)
-        out["wall_s"] = wall
+        out["wall_s"], out["cpu_s"] = wall, time.process_time() - c0
         out["peak_gib"] = (torch.cuda.max_memory_allocated(self.device) / 2**30 if self.device.type == "cuda"
                            else None)
         out["result"] = (pts.cpu(), mask.cpu())
@@ -105,6 +105,7 @@ class _Runner:
 def _median_runs(runs: list[dict]) -> dict:
     return {
         "wall_s": statistics.median(r["wall_s"] for r in runs),
+        "cpu_s": statistics.median(r["cpu_s"] for r in runs),
         "seconds": {k: statistics.median(r["seconds"][k] for r in runs) for k in runs[0]["seconds"]},
         "work": runs[0]["work"],
         "peak_gib": max((r["peak_gib"] for r in runs if r["peak_gib"] is not None), default=None),
@@ -152,7 +153,8 @@ def _variant(args, pipe: GeometryCrafterPipeline, frames: torch.Tensor) -> dict:
 
 def _print_variant(variant: str, res: dict, T: int) -> None:
     o, r, m = res["ours"], res["released"], res["minimum"]
-    print(f"\n[{variant}] wall: ours {o['wall_s']:.3f} s ({T / o['wall_s']:.2f} frames/s), released "
+    print(f"\n[{variant}] process CPU time: ours {o['cpu_s']:.3f} s, released {r['cpu_s']:.3f} s")
+    print(f"[{variant}] wall: ours {o['wall_s']:.3f} s ({T / o['wall_s']:.2f} frames/s), released "
           f"{r['wall_s']:.3f} s ({T / r['wall_s']:.2f} frames/s), ratio {o['wall_s'] / r['wall_s']:.3f}")
     print(f"{'stage':<8} {'ours s':>9} {'released s':>11}")
     for st in (*MODULE_STAGES, "other"):
@@ -232,7 +234,9 @@ def compare(args) -> None:
             "threads": torch.get_num_threads()}
     for variant, res in results.items():
         ratio = res["ours"]["wall_s"] / res["released"]["wall_s"]
-        line["ratio_vs_released" if variant == "determ" else f"ratio_vs_released_{variant}"] = round(ratio, 4)
+        key = "ratio_vs_released" if variant == "determ" else f"ratio_vs_released_{variant}"
+        line[key] = round(ratio, 4)
+        line[f"{key}_cpu_time"] = round(res["ours"]["cpu_s"] / res["released"]["cpu_s"], 4)
     for variant, res in results.items():
         line[variant] = _summary(variant, res, T)
     print(json.dumps(line))

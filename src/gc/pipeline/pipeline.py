@@ -59,7 +59,7 @@ from gcrafter.models.prior_post import (
     sanitize_prior,
 )
 
-from .acceleration import resident, use_sdpa_attention
+from .acceleration import chunk_feed_forward, resident, use_sdpa_attention
 from .components import Components, load_components
 from .profiling import StageTimer
 from .resize import resize_video
@@ -273,9 +273,11 @@ class GeometryCrafterPipeline:
                     m.to("cpu")
                 if offload:
                     torch.cuda.empty_cache()
+                chunk_feed_forward(self.unet, opts.lean)
                 run = _Run(self, source, prior, opts, plan, (h, w), whole, Path(tmp))
                 yield from run.results(generator)
             finally:
+                chunk_feed_forward(self.unet, False)
                 for m in offload:
                     m.to(self.device)
         if self.prior_nonfinite:
