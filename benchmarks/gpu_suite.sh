@@ -48,9 +48,9 @@ else
   nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv > "$OUT/gpu.txt" 2>/dev/null || true
   INFER_COMMON=(--compare --size full --device cuda --height 576 --width 1024 --frames 110 --window 110 --overlap 25
                 --decode-chunk-size 8 --steps 5 --repeats 1 --lean)
-  TRAIN_ARGS=(--device cuda --steps 3 --checkpointing both --compile off --stages vae1,vae2,unet1,unet2 --timeout 150)
+  TRAIN_ARGS=(--device cuda --steps 3 --checkpointing both --compile off --stages vae1,vae2,unet1,unet2 --timeout 60)
   COMPILE_ROW=(--compile)
-  TRAIN_COMPILE_ARGS=(--device cuda --steps 3 --checkpointing off --compile on --stages vae1,vae2 --timeout 150)
+  TRAIN_COMPILE_ARGS=(--device cuda --steps 3 --checkpointing off --compile on --stages vae1,vae2 --timeout 30)
 fi
 
 step() {  # step NAME TIMEOUT_S COMMAND...

@@ -51,7 +51,11 @@ def _released(pipe: GeometryCrafterPipeline) -> ReleasedPipeline:
     from transformers import CLIPImageProcessor
 
     mean, std = pipe.clip.image_mean.flatten().tolist(), pipe.clip.image_std.flatten().tolist()
-    fe = CLIPImageProcessor(image_mean=mean, image_std=std)
+    processor = CLIPImageProcessor(image_mean=mean, image_std=std)
+
+    def fe(images: torch.Tensor, **kwargs):  # the processor works on host arrays (it converts to numpy)
+        return processor(images=images.cpu(), **kwargs)
+
     return ReleasedPipeline(pipe.vae, pipe.clip.image_encoder, fe, pipe.unet, pipe.scheduler, pipe.variant)
 
 

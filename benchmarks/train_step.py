@@ -97,7 +97,7 @@ def _batch(B: int, T: int, H: int, W: int) -> dict:
     }
 
 
-def _prepare_exports(workdir: Path, tiny: bool, variant: str) -> dict:
+def _prepare_exports(workdir: Path, tiny: bool, variant: str, device: str) -> dict:
     """Predecessor exports the later stages start from (random weights): a VAE export and a UNet stage-1 export."""
     from gcrafter.models.priors import get_prior
     from gcrafter.tasks.unet import UNetStage1Task
@@ -105,13 +105,20 @@ def _prepare_exports(workdir: Path, tiny: bool, variant: str) -> dict:
 
     opt = functools.partial(torch.optim.AdamW, lr=1e-4)
     vae_dir, unet_dir = workdir / "vae_export", workdir / f"unet1_export_{variant}"
+    on_device = torch.device(device) if device.startswith("cuda") else contextlib.nullcontext()
+
+    def make_unet1() -> None:
+        if not (unet_dir / f"unet_{variant}" / "config.json").is_file():
+            with on_device:
+                UNetStage1Task(svd=_svd_node(tiny), unet={"tiny": {} if tiny else _full_unet_kwargs()},
+                               prior=get_prior("flat"), optimizer=opt, variant=variant,
+                               init_from=str(vae_dir)).export(unet_dir)
+
     if not (vae_dir / "point_map_vae" / "config.json").is_file():
         torch.manual_seed(0)
-        VAEStage1Task(svd=_svd_node(tiny), pmap_vae=_pmap_node(tiny), optimizer=opt).export(vae_dir)
-    return {"vae": str(vae_dir), "unet1": str(unet_dir), "make_unet1": lambda: (
-        None if (unet_dir / f"unet_{variant}" / "config.json").is_file() else
-        UNetStage1Task(svd=_svd_node(tiny), unet={"tiny": {} if tiny else _full_unet_kwargs()}, prior=get_prior("flat"),
-                       optimizer=opt, variant=variant, init_from=str(vae_dir)).export(unet_dir))}
+        with on_device:
+            VAEStage1Task(svd=_svd_node(tiny), pmap_vae=_pmap_node(tiny), optimizer=opt).export(vae_dir)
+    return {"vae": str(vae_dir), "unet1": str(unet_dir), "make_unet1": make_unet1}
 
 
 def build_task(stage: str, args, workdir: Path):
@@ -242,11 +249,15 @@ def main() -> None:
             p.error(f"--stages: unknown stage {s!r}; expected some of {', '.join(STAGES)}")
     with tempfile.TemporaryDirectory() as tmp:
         args.workdir = args.workdir or tmp
-        exports = _prepare_exports(Path(args.workdir), args.tiny, args.variant)
+        exports = _prepare_exports(Path(args.workdir), args.tiny, args.variant, args.device)
         if "unet2" in stages:
             exports["make_unet1"]()
-        rows = [run_worker(args, s, ck, comp) for s in stages for ck in _modes(args.checkpointing)
-                for comp in _modes(args.compile)]
+        rows = []
+        for s in stages:
+            for ck in _modes(args.checkpointing):
+                for comp in _modes(args.compile):
+                    rows.append(run_worker(args, s, ck, comp))
+                    print("row " + json.dumps(rows[-1]), flush=True)  # kept in the log if the run is cut short
     gpu = torch.cuda.get_device_name(0) if args.device.startswith("cuda") else None
     print(f"Training step, {'tiny' if args.tiny else 'full-size'} models, {args.height}x{args.width}, "
           f"{args.device}{f' ({gpu})' if gpu else ''}, UNet variant {args.variant}, median of {args.steps} steps")
