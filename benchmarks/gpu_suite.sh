@@ -40,6 +40,7 @@ if [ "$SMOKE" = 1 ]; then
   TRAIN_ARGS=(--tiny --device cpu --steps 1 --checkpointing both --compile off --threads 2)
   COMPILE_ROW=()
   TRAIN_COMPILE_ARGS=()
+  LIMITS=(1800 1800 2400 0)  # seconds per step: a CPU shared with other jobs is slow
 else
   if ! "$PY" -c "import torch, sys; sys.exit(0 if torch.cuda.is_available() else 1)"; then
     echo "gpu_suite.sh: no CUDA device (use --smoke for the CPU run)" >&2
@@ -51,6 +52,7 @@ else
   TRAIN_ARGS=(--device cuda --steps 3 --checkpointing both --compile off --stages vae1,vae2,unet1,unet2 --timeout 60)
   COMPILE_ROW=(--compile)
   TRAIN_COMPILE_ARGS=(--device cuda --steps 3 --checkpointing off --compile on --stages vae1,vae2 --timeout 30)
+  LIMITS=(170 110 170 60)  # seconds per step: 510 s in all, 8.5 minutes at the very worst
 fi
 
 step() {  # step NAME TIMEOUT_S COMMAND...
@@ -67,11 +69,11 @@ step() {  # step NAME TIMEOUT_S COMMAND...
   fi
 }
 
-step inference_determ 170 "$PY" "$HERE/inference.py" "${INFER_COMMON[@]}" --variants determ "${COMPILE_ROW[@]}"
-step inference_diff 110 "$PY" "$HERE/inference.py" "${INFER_COMMON[@]}" --variants diff
-step train_step 170 "$PY" "$HERE/train_step.py" "${TRAIN_ARGS[@]}"
+step inference_determ "${LIMITS[0]}" "$PY" "$HERE/inference.py" "${INFER_COMMON[@]}" --variants determ "${COMPILE_ROW[@]}"
+step inference_diff "${LIMITS[1]}" "$PY" "$HERE/inference.py" "${INFER_COMMON[@]}" --variants diff
+step train_step "${LIMITS[2]}" "$PY" "$HERE/train_step.py" "${TRAIN_ARGS[@]}"
 if [ ${#TRAIN_COMPILE_ARGS[@]} -gt 0 ]; then
-  step train_step_compile 60 "$PY" "$HERE/train_step.py" "${TRAIN_COMPILE_ARGS[@]}"
+  step train_step_compile "${LIMITS[3]}" "$PY" "$HERE/train_step.py" "${TRAIN_COMPILE_ARGS[@]}"
 fi
 echo "gpu_suite.sh: results in $OUT (results.jsonl, status.txt), ${SECONDS} s"
 if grep -q "rc=[^0]" "$OUT/status.txt"; then exit 1; fi
