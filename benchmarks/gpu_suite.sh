@@ -52,7 +52,7 @@ else
   TRAIN_ARGS=(--device cuda --steps 3 --checkpointing both --compile off --stages vae1,vae2,unet1,unet2 --timeout 60)
   COMPILE_ROW=(--compile)
   TRAIN_COMPILE_ARGS=(--device cuda --steps 3 --checkpointing off --compile on --stages vae1,vae2 --timeout 30)
-  LIMITS=(170 110 170 60)  # seconds per step: 510 s in all, 8.5 minutes at the very worst
+  LIMITS=(160 100 170 50)  # seconds per step: 480 s in all at the very worst
 fi
 
 step() {  # step NAME TIMEOUT_S COMMAND...
