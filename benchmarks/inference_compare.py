@@ -126,7 +126,7 @@ def _max_diff(a: tuple, b: tuple) -> dict:
             "mask_agreement": float((ma == mb).float().mean())}
 
 
-def _variant(args, pipe: GeometryCrafterPipeline, frames: torch.Tensor) -> dict:
+def _variant(args, pipe: GeometryCrafterPipeline, frames: torch.Tensor, emit) -> dict:
     run = _Runner(pipe, args, frames)
     warm = frames[: min(len(frames), 4)]
     run.call("ours", warm)
@@ -137,6 +137,9 @@ def _variant(args, pipe: GeometryCrafterPipeline, frames: torch.Tensor) -> dict:
             (ours if which == "ours" else released).append(run.call(which))
     res = {"ours": _median_runs(ours), "released": _median_runs(released),
            "output_diff": _max_diff(ours[0]["result"], released[0]["result"])}
+    plan = plan_windows(len(frames), args.window, args.overlap)
+    res["minimum"] = minimum_work(plan.spans, len(frames), pipe.variant, args.steps, 1.0)
+    emit(res)  # the comparison itself, in case the optional rows below run out of time
     if args.lean:
         lean = run.call("ours", opts=replace(run.opts, lean=True))
         res["ours_lean"] = _median_runs([lean])
@@ -150,8 +153,6 @@ def _variant(args, pipe: GeometryCrafterPipeline, frames: torch.Tensor) -> dict:
         res["ours_compile"] = _median_runs(runs)
         res["ours_compile"]["output_diff"] = _max_diff(first["result"], released[0]["result"])
     run.probe.remove()
-    plan = plan_windows(len(frames), args.window, args.overlap)
-    res["minimum"] = minimum_work(plan.spans, len(frames), pipe.variant, args.steps, 1.0)
     return res
 
 
@@ -226,11 +227,21 @@ def compare(args) -> None:
                 shared = replace(comps, unet=None)  # the next variant builds its own UNet
             pipe = GeometryCrafterPipeline(comps, device, dtype)
             build_s = time.perf_counter() - t0
-            results[variant] = _variant(args, pipe, frames)
-            results[variant]["build_s"] = build_s
+
+            def emit(res, variant=variant, build_s=build_s):
+                results[variant] = {**res, "build_s": build_s}
+                print(json.dumps({**_line(args, device, dtype, results), "partial": True}), flush=True)
+
+            results[variant] = {**_variant(args, pipe, frames, emit), "build_s": build_s}
             _print_variant(variant, results[variant], T)
             del pipe, comps
             gc.collect()
+    print(json.dumps(_line(args, device, dtype, results)))
+
+
+def _line(args, device: torch.device, dtype: torch.dtype, results: dict) -> dict:
+    """The JSON line of the variants in ``results``."""
+    T = args.frames
     line = {"device": str(device), "gpu": torch.cuda.get_device_name(device) if device.type == "cuda" else None,
             "size": args.size, "dtype": str(dtype).replace("torch.", ""), "frames": T, "height": args.height,
             "width": args.width, "window": args.window, "overlap": args.overlap,
@@ -243,4 +254,4 @@ def compare(args) -> None:
         line[f"{key}_cpu_time"] = round(res["ours"]["cpu_s"] / res["released"]["cpu_s"], 4)
     for variant, res in results.items():
         line[variant] = _summary(variant, res, T)
-    print(json.dumps(line))
+    return line
