@@ -23,8 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ._files_b import as_bool, layout_error, numbered_files, read_json
 from .base import CorruptFrame, RawFrame, Reader, SequenceRef, safe_name
+from .files import as_bool, numbered_files, read_json, subfolders
 from .io import read_exr, read_rgb
 
 
@@ -60,15 +60,13 @@ class MVSSynthReader(Reader):
         self.options["resolution"] = resolution  # the folder actually read, recorded in the manifest
 
     def _sequence_dirs(self) -> list[Path]:
-        if not self.base.is_dir():
-            return []
-        return sorted(p for p in self.base.iterdir() if p.is_dir() and (p / "images").is_dir())
+        return subfolders(self.base, "images")
 
     def check_layout(self) -> None:
         self.require(self.base)
         dirs = self._sequence_dirs()
         if not dirs:
-            raise layout_error(self, self.base / "<NNNN>" / "images", "no sequence folder")
+            raise self.layout_error(self.base / "<NNNN>" / "images", "no sequence folder")
         for d in dirs:
             self.require(d / "depths", d / "poses")
 

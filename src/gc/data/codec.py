@@ -16,6 +16,8 @@ import re
 import cv2
 import numpy as np
 
+from gcrafter.media.integrity import check_image_bytes
+
 __all__ = [
     "JPEG_QUALITY",
     "MAX_CODE",
@@ -102,20 +104,16 @@ def encode_depth(depth: np.ndarray, mask: np.ndarray, dmin: float, dmax: float) 
     return codes
 
 
-def depth_lut(dmin: float, dmax: float, out: np.ndarray | None = None) -> np.ndarray:
+def depth_lut(dmin: float, dmax: float) -> np.ndarray:
     """Code -> depth table ``[65536]`` float32 (``lut[0] = 0``): decoding is ``lut[codes]``.
 
     Built as an outer product ``dmin * exp(r * (q - 1)) = hi[q // 256] * lo[q % 256]`` of two 256-entry
     float64 exponentials (``r`` the code step): 512 ``exp`` instead of 65536, relative error below 2e-7.
-    ``out``: a float32 ``[65536]`` array to fill instead of a new one.
     """
     step = _log_ratio(dmin, dmax) / (MAX_CODE - 1)
     hi = np.exp(step * (256.0 * _BYTE_STEPS - 1.0)) * dmin  # [256] float64: q // 256, with the "- 1" of q - 1
     lo = np.exp(step * _BYTE_STEPS)  # [256] float64: q % 256
-    if out is None:
-        out = np.empty(MAX_CODE + 1, np.float32)
-    elif out.shape != (MAX_CODE + 1,) or out.dtype != np.float32 or not out.flags.c_contiguous:
-        raise ValueError(f"depth_lut: out must be contiguous float32 [{MAX_CODE + 1}], got {out.dtype} {out.shape}")
+    out = np.empty(MAX_CODE + 1, np.float32)  # [65536]
     np.multiply.outer(hi.astype(np.float32), lo.astype(np.float32), out=out.reshape(256, 256))  # [256, 256]
     out[0] = 0.0
     return out
@@ -138,8 +136,19 @@ def encode_depth_png(codes: np.ndarray) -> bytes:
     return buf.tobytes()
 
 
+def _complete(data: bytes, what: str) -> None:
+    """:class:`CorruptMember` when ``data`` is not a complete image (a JPEG without its end marker, a PNG chunk
+    failing its CRC): libjpeg and libpng would decode such bytes partly, grey rows and all, with a warning
+    on stderr only (:func:`gcrafter.media.integrity.check_image_bytes`)."""
+    reason = check_image_bytes(data)
+    if reason is not None:
+        raise CorruptMember(f"{what} ({len(data)} bytes) is not complete: {reason}")
+
+
 def decode_depth_png(data: bytes) -> np.ndarray:
-    """16-bit PNG bytes -> uint16 ``[H, W]``; :class:`CorruptMember` for undecodable or non-16-bit data."""
+    """16-bit PNG bytes -> uint16 ``[H, W]``; :class:`CorruptMember` for incomplete, undecodable or
+    non-16-bit data."""
+    _complete(data, "depth PNG")
     arr = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_UNCHANGED) if len(data) else None
     if arr is None:
         raise CorruptMember(f"undecodable depth PNG ({len(data)} bytes)")
@@ -159,7 +168,8 @@ def encode_rgb_jpeg(rgb: np.ndarray, quality: int = JPEG_QUALITY) -> bytes:
 
 
 def decode_rgb_jpeg(data: bytes) -> np.ndarray:
-    """JPEG bytes -> uint8 RGB ``[H, W, 3]``; :class:`CorruptMember` if undecodable."""
+    """JPEG bytes -> uint8 RGB ``[H, W, 3]``; :class:`CorruptMember` if incomplete or undecodable."""
+    _complete(data, "RGB JPEG")
     arr = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR_RGB) if len(data) else None
     if arr is None or arr.ndim != 3:
         raise CorruptMember(f"undecodable RGB JPEG ({len(data)} bytes)")

@@ -40,6 +40,7 @@ import torch
 from diffusers.utils.torch_utils import randn_tensor
 from tqdm.auto import tqdm
 
+from gcrafter.export.staging import StagingDir
 from gcrafter.models.conditioning import added_time_ids, encode_point_map, encode_video_latents
 from gcrafter.models.edm import EDMDenoiser
 from gcrafter.models.pmap_recovery import (
@@ -267,14 +268,14 @@ class GeometryCrafterPipeline:
         log.info("%d frames %dx%d, processing %dx%d, %d window(s) of %d (overlap %d), %s, %s", T, H, W, h, w,
                  len(plan.spans), plan.window, plan.overlap, self.variant, "one pass" if whole else "two passes")
         offload = [self.unet, self.clip] if opts.lean and self.device.type == "cuda" else []
-        with tempfile.TemporaryDirectory(prefix="gcrafter-", dir=opts.tmp_dir) as tmp:
+        with StagingDir(opts.tmp_dir or tempfile.gettempdir(), "memmaps") as tmp:  # removed when killed too
             try:
                 for m in offload:  # lean: on the device only while they run (see acceleration.resident)
                     m.to("cpu")
                 if offload:
                     torch.cuda.empty_cache()
                 chunk_feed_forward(self.unet, opts.lean)
-                run = _Run(self, source, prior, opts, plan, (h, w), whole, Path(tmp))
+                run = _Run(self, source, prior, opts, plan, (h, w), whole, tmp)
                 yield from run.results(generator)
             finally:
                 chunk_feed_forward(self.unet, False)

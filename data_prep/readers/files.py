@@ -1,6 +1,6 @@
-"""Small file helpers shared by the mvs_synth, spring, structured3d, synthia, tartanair, urbansyn and vkitti2
-readers: numbered-file listing, text/JSON/label-PNG loading that raises :class:`CorruptFrame` naming the path,
-and ray/disparity -> planar z through :mod:`gcrafter.geometry.points`."""
+"""File reading shared by the readers: numbered-file listing, text/JSON/label-PNG loading that raises
+:class:`CorruptFrame` naming the path, ray/disparity -> planar z through :mod:`gcrafter.geometry.points`,
+and boolean options given as text."""
 
 from __future__ import annotations
 
@@ -14,17 +14,17 @@ import torch
 
 from gcrafter.geometry.points import disparity_to_depth, ray_distance_to_depth
 
-from .base import CorruptFrame, LayoutError
+from .base import CorruptFrame
 
 __all__ = [
     "as_bool",
     "disparity_to_z",
-    "layout_error",
     "numbered_files",
     "ray_to_z",
     "read_json",
     "read_label_png",
     "read_numbers",
+    "subfolders",
 ]
 
 
@@ -42,10 +42,12 @@ def numbered_files(folder: Path, pattern: str) -> dict[int, str]:
     return dict(sorted(found.items()))
 
 
-def layout_error(reader, missing: Path | str, why: str = "") -> LayoutError:
-    """A :class:`LayoutError` in the same words as ``Reader.require`` (layout, root, first missing path)."""
-    extra = f" ({why})" if why else ""
-    return LayoutError(f"{reader.name}: expected layout {reader.layout!r} under {reader.root}; missing: {missing}{extra}")
+def subfolders(folder: Path, with_child: str | None = None) -> list[Path]:
+    """Sorted sub-folders of ``folder`` (those holding a ``with_child`` folder, when given); empty if
+    ``folder`` does not exist."""
+    if not folder.is_dir():
+        return []
+    return sorted(p for p in folder.iterdir() if p.is_dir() and (with_child is None or (p / with_child).is_dir()))
 
 
 def read_json(path: Path) -> dict:
