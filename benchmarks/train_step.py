@@ -63,21 +63,20 @@ def _full_unet_kwargs() -> dict:
 def _svd_node(tiny: bool) -> dict:
     from full_size import CLIP_VIT_H_CONFIG
 
-    from gcrafter.models.conditioning import TINY_CLIP_CONFIG
     from gcrafter.models.svd_vae import SVD_XT_VAE_CONFIG
-    from gcrafter.pipeline.tiny import TINY_SVD_VAE
+    from gcrafter.models.tiny import TINY_CLIP, TINY_SVD_VAE
 
     if tiny:
-        return {"dir": None, "tiny_vae": dict(TINY_SVD_VAE), "tiny_image_encoder": dict(TINY_CLIP_CONFIG)}
+        return {"dir": None, "tiny_vae": dict(TINY_SVD_VAE), "tiny_image_encoder": dict(TINY_CLIP)}
     return {"dir": None, "tiny_vae": dict(SVD_XT_VAE_CONFIG), "tiny_image_encoder": dict(CLIP_VIT_H_CONFIG)}
 
 
 def _pmap_node(tiny: bool) -> dict:
     from full_size import RELEASED_PMAP_VAE_CONFIG
 
-    from gcrafter.pipeline.tiny import TINY_PMAP_VAE_CONFIG
+    from gcrafter.models.tiny import TINY_PMAP_VAE
 
-    return dict(TINY_PMAP_VAE_CONFIG if tiny else RELEASED_PMAP_VAE_CONFIG)
+    return dict(TINY_PMAP_VAE if tiny else RELEASED_PMAP_VAE_CONFIG)
 
 
 def _batch(B: int, T: int, H: int, W: int) -> dict:
