@@ -134,7 +134,7 @@ class GeometryCrafterPipeline:
     """Video -> point maps with the released determ / diff pipelines (see the module docstring).
 
     ``device``: where the networks run; ``dtype``: precision of the UNet, CLIP and the SVD VAE encoder (None:
-    fp16 on CUDA, as released, float32 elsewhere). The point-map VAE always runs in float32 (as released).
+    fp16 on CUDA, as released, float32 elsewhere; an SVD VAE with ``force_upcast`` encodes in float32, as released). The point-map VAE always runs in float32 (as released).
     """
 
     def __init__(self, components: Components, device: str | torch.device = "cpu", dtype: torch.dtype | None = None):
@@ -145,7 +145,9 @@ class GeometryCrafterPipeline:
         self.device = torch.device(device)
         dtype = dtype or (torch.float16 if self.device.type == "cuda" else torch.float32)
         self.dtype = dtype
-        self.vae = components.vae.to(self.device, dtype)  # released: the fp16 SVD VAE encodes in fp16 on GPUs
+        # released: an fp16 SVD VAE whose config says force_upcast (SVD-xt's does) encodes in float32
+        upcast = dtype == torch.float16 and getattr(components.vae.config, "force_upcast", False)
+        self.vae = components.vae.to(self.device, torch.float32 if upcast else dtype)
         self.point_map_vae = components.point_map_vae.to(self.device, torch.float32)
         self.clip = components.clip.to(self.device)
         self.clip.image_encoder.to(dtype)
