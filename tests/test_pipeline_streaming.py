@@ -51,10 +51,14 @@ def test_recomputed_prior_matches_disk_cache_per_frame_focal(determ_pipe):  # no
     base = InferenceOptions(height=32, width=32, window_size=3, overlap=1, decode_chunk_size=2,
                             force_fixed_focal=False, whole_video=False, progress=False)
     counting = CountingPrior()
-    a = determ_pipe.infer(TensorSource(video), counting, base)
+    a = determ_pipe.infer(TensorSource(video), counting, InferenceOptions(**{**base.__dict__, "prior_cache": "recompute"}))
     assert counting.frames == 10  # first pass statistics, second pass maps
     b = determ_pipe.infer(TensorSource(video), ContentPrior(), InferenceOptions(**{**base.__dict__, "prior_cache": "disk"}))
     assert torch.equal(a.points, b.points) and torch.equal(a.mask, b.mask)
+    kept = CountingPrior()
+    c = determ_pipe.infer(TensorSource(video), kept, base)  # default "auto": the first pass's prior kept in memory
+    assert kept.frames == 5
+    assert torch.equal(a.points, c.points) and torch.equal(a.mask, c.mask)
     assert float(a.nf[:, 0].max() - a.nf[:, 0].min()) > 0  # per-frame focal
 
 
