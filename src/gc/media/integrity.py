@@ -15,6 +15,7 @@ API: :func:`check_image_bytes` (the reason, or ``None`` when the bytes are compl
 
 from __future__ import annotations
 
+import re
 import struct
 import zlib
 from pathlib import Path
@@ -55,6 +56,10 @@ def image_format(data: bytes) -> str | None:
     return None
 
 
+# the first 0xFF of entropy-coded data that starts a marker: not a stuffed 0x00, a restart 0xD0-0xD7 or a fill 0xFF
+_SCAN_END = re.compile(rb"\xff[^\x00\xd0-\xd7\xff]")
+
+
 def _check_jpeg(data: bytes) -> str | None:
     n, pos = len(data), 2  # after SOI
     while True:
@@ -80,15 +85,10 @@ def _check_jpeg(data: bytes) -> str | None:
             return f"segment 0xFF{code:02X} at byte {pos - 2} claims {length} bytes, {n - pos} left: truncated"
         pos += length
         if code == 0xDA:  # start of scan: entropy-coded data up to the next real marker
-            while True:
-                pos = data.find(b"\xff", pos)
-                if pos < 0 or pos + 1 >= n:
-                    return f"scan data runs to the end of the {n} bytes without EOI: truncated"
-                nxt = data[pos + 1]
-                if nxt == 0x00 or 0xD0 <= nxt <= 0xD7 or nxt == 0xFF:
-                    pos += 1 if nxt == 0xFF else 2
-                    continue
-                break
+            m = _SCAN_END.search(data, pos)  # skips stuffed 0xFF00, restart markers and fill bytes
+            if m is None:
+                return f"scan data runs to the end of the {n} bytes without EOI: truncated"
+            pos = m.start()
 
 
 def _check_png(data: bytes) -> str | None:
