@@ -85,3 +85,14 @@ def read_all_frames(path: Path) -> torch.Tensor:
         out.append(cv2.cvtColor(frame, cv2.COLOR_BGR2RGB))
     cap.release()
     return torch.from_numpy(np.stack(out)).float().div(255).permute(0, 3, 1, 2)
+
+
+class CountingPrior(ContentPrior):
+    """A content prior that counts the frames it was run on (``frames``)."""
+
+    def __init__(self):
+        self.frames = 0
+
+    def __call__(self, frames):
+        self.frames += frames.shape[0]
+        return super().__call__(frames)

@@ -13,18 +13,16 @@ import torch
 
 from gcrafter.pipeline import GeometryCrafterPipeline, InferenceOptions, TensorSource
 from gcrafter.pipeline.window_buffer import WindowBuffer
-from tests.pipeline_fixtures import ContentPrior, determ_pipe, diff_pipe, smooth_video, tiny_dirs  # noqa: F401
+from tests.pipeline_fixtures import (  # noqa: F401
+    ContentPrior,
+    CountingPrior,
+    determ_pipe,
+    diff_pipe,
+    smooth_video,
+    tiny_dirs,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-class CountingPrior(ContentPrior):
-    def __init__(self):
-        self.frames = 0
-
-    def __call__(self, frames):
-        self.frames += frames.shape[0]
-        return super().__call__(frames)
 
 
 def _opts(**kw) -> InferenceOptions:

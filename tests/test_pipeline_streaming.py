@@ -8,6 +8,7 @@ import torch
 from gcrafter.pipeline import InferenceOptions, TensorSource, VideoFileSource
 from tests.pipeline_fixtures import (  # noqa: F401
     ContentPrior,
+    CountingPrior,
     determ_pipe,
     read_all_frames,
     smooth_video,
@@ -16,15 +17,6 @@ from tests.pipeline_fixtures import (  # noqa: F401
 )
 
 KW = dict(height=32, width=32, window_size=4, overlap=2, decode_chunk_size=3)
-
-
-class CountingPrior(ContentPrior):
-    def __init__(self):
-        self.frames = 0
-
-    def __call__(self, frames):
-        self.frames += frames.shape[0]
-        return super().__call__(frames)
 
 
 def test_streamed_two_pass_matches_whole_video(determ_pipe):  # noqa: F811
