@@ -12,7 +12,7 @@ import json
 import sys
 from pathlib import Path
 
-from data_prep.inspection import dataset_dirs
+from data_prep.inspection import command_dataset_dirs
 from gcrafter.data.tario import index_path, write_index
 
 
@@ -28,10 +28,8 @@ def _current(tar: Path) -> bool:
 
 
 def run(args: argparse.Namespace) -> int:
-    try:
-        folders = dataset_dirs(args.path)
-    except FileNotFoundError as exc:
-        print(f"error: {exc}", file=sys.stderr)
+    folders = command_dataset_dirs(args.path)
+    if folders is None:
         return 2
     written = kept = failed = 0
     for tar in (t for folder in folders for t in sorted(folder.glob("*.tar"))):

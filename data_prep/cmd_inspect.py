@@ -16,7 +16,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from data_prep.inspection import dataset_dirs, inspect_dataset, render_sheet
+from data_prep.inspection import command_dataset_dirs, inspect_dataset, render_sheet
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -29,10 +29,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    try:
-        folders = dataset_dirs(args.path)
-    except FileNotFoundError as exc:
-        print(f"error: {exc}", file=sys.stderr)
+    folders = command_dataset_dirs(args.path)
+    if folders is None:
         return 2
     sheets = []
     totals = [0, 0]

@@ -8,6 +8,7 @@ also reads and decodes every member of every sample (each read is CRC-checked ag
 from __future__ import annotations
 
 import math
+import sys
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,6 +36,16 @@ def dataset_dirs(path: str | Path) -> list[Path]:
         raise FileNotFoundError(f"{path}: no *.tar shards in it or its sub-folders; build some with "
                                 f"`python -m data_prep synthetic --out {path}`")
     return dirs
+
+
+def command_dataset_dirs(path: str | Path) -> list[Path] | None:
+    """:func:`dataset_dirs` of a command's ``PATH`` argument; ``None`` after printing why there are none
+    (the command then exits 2)."""
+    try:
+        return dataset_dirs(path)
+    except FileNotFoundError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return None
 
 
 def _summary(values: list[float]) -> tuple[float, float, float]:

@@ -114,3 +114,59 @@ def test_data_prep_index_writes_missing_and_stale_indexes(shards, tmp_path, caps
     assert _read(urls) == _reference(urls)
     assert data_prep_main(["index", str(tmp_path)]) == 0
     assert "0 written, 2 already current" in capsys.readouterr().out
+
+
+def _rewrite(src, dst, edit):
+    """Copy tar ``src`` to ``dst`` with ``edit(name, bytes) -> bytes`` applied to every file member."""
+    import io
+    import tarfile
+
+    with tarfile.open(src) as tar:
+        members = [(m, tar.extractfile(m).read()) for m in tar.getmembers() if m.isfile()]
+    out = io.BytesIO()
+    with tarfile.open(fileobj=out, mode="w", format=tarfile.PAX_FORMAT) as tar:
+        for m, data in members:
+            data = edit(m.name, data)
+            m.size = len(data)
+            tar.addfile(m, io.BytesIO(data))
+    dst.write_bytes(out.getvalue())
+
+
+def test_the_index_records_which_images_are_complete_and_decoding_trusts_it(shards, tmp_path, monkeypatch):
+    from gcrafter.data import codec
+    from gcrafter.data.decode import decode_window
+    from gcrafter.data.tario import known_complete, write_index
+
+    cut = tmp_path / "train-000000.tar"
+    target = "000.rgb.jpg"
+    _rewrite(_urls(shards)[0], cut, lambda name, b: b[: len(b) // 2] if name.endswith("/000000." + target) else b)
+    write_index(cut)
+    index = json.loads(index_path(cut).read_text())
+    assert index["images"] == "checked"
+    assert list(index["incomplete"]) == [f"{index['samples'][0][0]}.{target}"]
+    assert "truncated" in next(iter(index["incomplete"].values()))
+    first, second = list(tar_samples([{"url": str(cut)}], lambda e: True))[:2]
+    assert not known_complete(first[target]) and known_complete(first["000.depth.png"])
+    assert all(known_complete(second[k]) for k in second if k.endswith((".jpg", ".png")))
+    assert not known_complete(b"bytes of a shard read whole")
+
+    calls = []
+    real = codec.check_image_bytes
+    monkeypatch.setattr(codec, "check_image_bytes", lambda data: calls.append(len(data)) or real(data))
+    decode_window(second, [0, 1])  # complete and CRC-checked: the structure is not walked again
+    assert calls == []
+    with pytest.raises(CorruptMember, match="RGB JPEG .* not complete: .*truncated"):
+        decode_window(first, [0])  # the member the index found incomplete is still checked, and refused
+    assert len(calls) == 1
+
+
+def test_an_index_without_the_image_check_leaves_every_image_to_be_checked(shards, tmp_path):
+    from gcrafter.data.tario import known_complete
+
+    old = tmp_path / "train-000000.tar"
+    shutil.copy(_urls(shards)[0], old)
+    index = build_index(old)
+    del index["images"], index["incomplete"]  # as written before the image check
+    index_path(old).write_text(json.dumps(index))
+    sample = next(iter(tar_samples([{"url": str(old)}], lambda e: True)))
+    assert isinstance(sample["000.rgb.jpg"], LazyMember) and not known_complete(sample["000.rgb.jpg"])

@@ -145,10 +145,12 @@ def _complete(data: bytes, what: str) -> None:
         raise CorruptMember(f"{what} ({len(data)} bytes) is not complete: {reason}")
 
 
-def decode_depth_png(data: bytes) -> np.ndarray:
+def decode_depth_png(data: bytes, known_complete: bool = False) -> np.ndarray:
     """16-bit PNG bytes -> uint16 ``[H, W]``; :class:`CorruptMember` for incomplete, undecodable or
-    non-16-bit data."""
-    _complete(data, "depth PNG")
+    non-16-bit data. ``known_complete``: the bytes were already found complete (a CRC-checked member of a
+    shard index, :func:`gcrafter.data.tario.known_complete`), so the structure is not walked again."""
+    if not known_complete:
+        _complete(data, "depth PNG")
     arr = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_UNCHANGED) if len(data) else None
     if arr is None:
         raise CorruptMember(f"undecodable depth PNG ({len(data)} bytes)")
@@ -167,9 +169,11 @@ def encode_rgb_jpeg(rgb: np.ndarray, quality: int = JPEG_QUALITY) -> bytes:
     return buf.tobytes()
 
 
-def decode_rgb_jpeg(data: bytes) -> np.ndarray:
-    """JPEG bytes -> uint8 RGB ``[H, W, 3]``; :class:`CorruptMember` if incomplete or undecodable."""
-    _complete(data, "RGB JPEG")
+def decode_rgb_jpeg(data: bytes, known_complete: bool = False) -> np.ndarray:
+    """JPEG bytes -> uint8 RGB ``[H, W, 3]``; :class:`CorruptMember` if incomplete or undecodable
+    (``known_complete``: as for :func:`decode_depth_png`)."""
+    if not known_complete:
+        _complete(data, "RGB JPEG")
     arr = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR_RGB) if len(data) else None
     if arr is None or arr.ndim != 3:
         raise CorruptMember(f"undecodable RGB JPEG ({len(data)} bytes)")

@@ -21,8 +21,15 @@ import torch
 from gcrafter.geometry import CoverCrop
 
 from .codec import CorruptMember, decode_depth_png, decode_meta, decode_rgb_jpeg, depth_lut, member
-from .resample import crop_intrinsics_np, crop_intrinsics_one, resample_depth, resample_rgb, zoom_crop
-from .tario import member_bytes
+from .resample import (
+    crop_intrinsics_np,
+    crop_intrinsics_one,
+    is_identity,
+    resample_depth,
+    resample_rgb,
+    zoom_crop,
+)
+from .tario import known_complete, member_bytes
 
 __all__ = ["BatchBuffer", "clip_start", "decode_into", "decode_window", "has_priors", "sample_meta"]
 
@@ -66,15 +73,17 @@ def has_priors(sample: dict, positions: list[int]) -> bool:
     return "prior" in sample_meta(sample) and all(member(p, "prior.png") in sample for p in positions)
 
 
-def _member(sample: dict, name: str) -> bytes:
+def _member(sample: dict, name: str) -> tuple[bytes, bool]:
+    """``(bytes, known complete)`` of member ``name`` (see :func:`gcrafter.data.tario.known_complete`)."""
     try:
-        return member_bytes(sample[name])
+        value = sample[name]
     except KeyError:
         raise CorruptMember(f"{sample.get('__key__')}: member {name!r} missing") from None
+    return member_bytes(value), known_complete(value)
 
 
 def _codes(sample: dict, name: str, height: int, width: int) -> np.ndarray:
-    codes = decode_depth_png(_member(sample, name))
+    codes = decode_depth_png(*_member(sample, name))
     if codes.shape != (height, width):
         raise CorruptMember(f"{sample.get('__key__')}: {name} is {codes.shape}, meta says {(height, width)}")
     return codes
@@ -119,9 +128,13 @@ def _depth_frames(sample: dict, kind: str, positions: list[int], lut: np.ndarray
                   depth: np.ndarray, mask: np.ndarray) -> None:
     """Decode ``NNN.<kind>`` of ``positions`` frame by frame into ``depth [T, h, w]`` (float32, 0 = invalid:
     codes through ``lut``, then :func:`resample_depth` by ``crop``) and ``mask [T, h, w]``, in place."""
+    identity = is_identity(crop)
     for t, p in enumerate(positions):
         codes = _codes(sample, member(p, kind), crop.in_h, crop.in_w)  # [H, W] uint16
-        depth[t] = resample_depth(lut[codes], crop)  # [h, w]
+        if identity:  # the table's values are finite and >= 0 (0 = invalid): nothing to resample or clean
+            np.take(lut, codes, out=depth[t], mode="clip")  # [h, w] (mode "clip": no buffered copy)
+        else:
+            depth[t] = resample_depth(lut[codes], crop)  # [h, w]
         np.greater(depth[t], 0, out=mask[t])
 
 
@@ -148,7 +161,7 @@ def decode_into(sample: dict, positions: list[int], buf: BatchBuffer, b: int, zo
         raise ValueError(f"{sample.get('__key__')}: positions {positions} do not fit T={buf.T} / {n} frames")
     rgb = buf.np["rgb"][b]  # [T, h, w, 3]
     for t, p in enumerate(positions):
-        img = decode_rgb_jpeg(_member(sample, member(p, "rgb.jpg")))
+        img = decode_rgb_jpeg(*_member(sample, member(p, "rgb.jpg")))
         if img.shape[:2] != (H, W):
             raise CorruptMember(f"{sample.get('__key__')}: frame {p} RGB is {img.shape[:2]}, meta says {(H, W)}")
         rgb[t] = resample_rgb(img, crop)
