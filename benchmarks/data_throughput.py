@@ -8,7 +8,9 @@ bytes already in memory, no pipeline) with the same number of processes. A secon
 in one process (the loader with ``num_workers=0`` vs plain decoding): the per-worker efficiency, robust to a
 shared machine; its ``+zoom`` rows add the paper's random-resize augmentation. The wall-clock rows with
 workers also pay for handing batches to the main process (torch's shared-memory hand-over), which the
-bound does not. The headline ``loader_vs_decode`` is the worst wall-clock row's ratio.
+bound does not; the line after the tables gives that hand-over's own cost per frame (``share_memory_`` of
+a batch's tensors, one process), and the bound it leaves for the 2-worker rows. The headline
+``loader_vs_decode`` is the worst wall-clock row's ratio.
 
 Two shard sets are measured: ``clean``, the procedural synthetic set (smooth images, ~90 KB a frame), and
 ``textured``, the same scenes with sensor-like noise (RGB sigma 4, depth 0.2 %), whose ~320 KB frames are
@@ -103,6 +105,21 @@ def decode_bound(frames: list[tuple[bytes, bytes]], procs: int, pool=None) -> tu
     return n / wall, n / sum(p[2] for p in parts)
 
 
+def handover_ms_per_frame(batch_size: int, height: int = 320, width: int = 640, repeats: int = 20) -> float:
+    """Median ms per frame of moving one image-mode batch's tensors (``rgb``, ``depth``, ``mask``, ``K``, as
+    the loader makes them) into shared memory, which torch does for every batch a worker hands over."""
+    times = []
+    for _ in range(repeats):
+        batch = [torch.ones(batch_size, 1, height, width, 3, dtype=torch.uint8),
+                 torch.ones(batch_size, 1, height, width), torch.ones(batch_size, 1, height, width, dtype=torch.bool),
+                 torch.ones(batch_size, 1, 4)]
+        t = time.perf_counter()
+        for tensor in batch:
+            tensor.share_memory_()
+        times.append(time.perf_counter() - t)
+    return float(np.median(times)) * 1e3 / batch_size
+
+
 WARMUP = 6  # batches per worker before timing: the allocator's heap reaches its steady size
 
 
@@ -182,6 +199,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{name:<9} {kb:>8.0f} {mode:<10} {cpu:>16.1f} {ref:>16.1f} {cpu / ref:>6.2f}")
     print(f"(+zoom: with the paper's random-resize augmentation, random_resize={list(PAPER_ZOOM)} as in "
           "conf/data/mix.yaml: a bilinear resample of every RGB frame that the decode bound does not do)")
+    handover = handover_ms_per_frame(args.batch_size)
+    figures["handover_ms_per_frame"] = round(handover, 3)
+    decode_ms = {k[: -len("_decode_fps_1")]: 1e3 / v for k, v in figures.items() if k.endswith("_decode_fps_1")}
+    shares = ", ".join(f"{handover / ms:.2f}x a {name} decode" for name, ms in decode_ms.items())
+    print(f"hand-over to the main process (torch moves each batch into shared memory; 320x640 image batches, "
+          f"one process): {handover:.2f} ms a frame ({shares}); the workers pay it, the decode bound does not")
     worst = min(rows, key=lambda r: r[3] / r[4])
     print(f"worst wall-clock row: {worst[0]} {worst[1]} {worst[2]} workers, loader / decode = "
           f"{worst[3] / worst[4]:.2f} (must stay >= {MIN_LOADER_VS_DECODE})")

@@ -4,8 +4,10 @@ runs and the window buffer give the same outputs as the default path; the speed 
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -98,7 +100,8 @@ def test_compile_matches_eager(tiny_dirs):  # noqa: F811
 def test_gpu_suite_smoke_runs_end_to_end(tmp_path):
     out = tmp_path / "suite"
     proc = subprocess.run(["bash", str(ROOT / "benchmarks" / "gpu_suite.sh"), "--smoke", "--out", str(out)],
-                          capture_output=True, text=True, cwd=ROOT, timeout=3000)
+                          capture_output=True, text=True, cwd=ROOT, timeout=3000,
+                          env={**os.environ, "PYTHON": sys.executable})  # this interpreter, not PATH's python
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     lines = [json.loads(x) for x in (out / "results.jsonl").read_text().splitlines()]
     steps = {x["step"]: x["result"] for x in lines}
