@@ -134,7 +134,7 @@ def _depth_frames(sample: dict, kind: str, positions: list[int], lut: np.ndarray
         if identity:  # the table's values are finite and >= 0 (0 = invalid): nothing to resample or clean
             np.take(lut, codes, out=depth[t], mode="clip")  # [h, w] (mode "clip": no buffered copy)
         else:
-            depth[t] = resample_depth(lut[codes], crop)  # [h, w]
+            depth[t] = resample_depth(lut[codes], crop, clean=True)  # [h, w]
         np.greater(depth[t], 0, out=mask[t])
 
 

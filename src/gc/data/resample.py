@@ -27,6 +27,7 @@ import numpy as np
 from gcrafter.geometry import CoverCrop, cover_crop_params
 
 MAX_REL_SPREAD = 0.05  # 2x2 depth samples within 5% of each other are one smooth surface (see resample_depth)
+_QUAD = np.ones((2, 2), np.uint8)  # the 2x2 structuring element of a sample's quad (anchor at its top left)
 
 __all__ = [
     "MAX_REL_SPREAD",
@@ -157,7 +158,7 @@ def _flat_taps(crop: CoverCrop) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def resample_depth(depth: np.ndarray, crop: CoverCrop, max_rel_spread: float = MAX_REL_SPREAD,
-                   mask: np.ndarray | None = None) -> np.ndarray:
+                   mask: np.ndarray | None = None, clean: bool = False) -> np.ndarray:
     """Mask-aware resampling of depth ``[H, W]`` (0 = invalid) -> float32 ``[out_h, out_w]`` (0 = invalid).
 
     The rule (module docstring): where the samples of the 2x2 footprint are all valid and
@@ -166,24 +167,24 @@ def resample_depth(depth: np.ndarray, crop: CoverCrop, max_rel_spread: float = M
     dropped and the rest renormalised; 0 where the nearest sample is invalid. So a smooth surface is
     interpolated, an edge stays a step (every output depth lies within ``max_rel_spread`` of its nearest
     input sample), and an invalid pixel never contributes. ``mask`` (bool ``[H, W]``) marks valid samples
-    when given; otherwise valid means finite and > 0.
+    when given; otherwise valid means finite and > 0. ``clean``: ``depth`` is float32 and already finite and
+    >= 0 (e.g. decoded through :func:`gcrafter.data.codec.depth_lut`), so it is used as it is.
     """
     if depth.shape != (crop.in_h, crop.in_w):
         raise ValueError(f"resample_depth: depth is {depth.shape}, crop expects {(crop.in_h, crop.in_w)}")
-    valid = depth > 0  # NaN compares False
-    if mask is not None:
-        valid &= mask.astype(bool, copy=False)
-    valid &= depth < np.inf
-    z = np.where(valid, depth, np.float32(0.0)).astype(np.float32, copy=False)  # [H, W], 0 = invalid
+    if clean and mask is None and depth.dtype == np.float32:
+        z = depth  # [H, W], 0 = invalid
+    else:
+        valid = depth > 0  # NaN compares False
+        if mask is not None:
+            valid &= mask.astype(bool, copy=False)
+        valid &= depth < np.inf
+        z = np.where(valid, depth, np.float32(0.0)).astype(np.float32, copy=False)  # [H, W], 0 = invalid
     if is_identity(crop):
         return z
-    H, W = z.shape
-    pad = np.empty((H + 1, W + 1), np.float32)  # the last row / column repeated: every sample has a 2x2 quad
-    pad[:H, :W] = z
-    pad[H, :W] = z[-1]
-    pad[:, W] = pad[:, W - 1]
-    lo = np.minimum(np.minimum(pad[:-1, :-1], pad[:-1, 1:]), np.minimum(pad[1:, :-1], pad[1:, 1:]))  # [H, W]
-    hi = np.maximum(np.maximum(pad[:-1, :-1], pad[:-1, 1:]), np.maximum(pad[1:, :-1], pad[1:, 1:]))  # [H, W]
+    # min / max of each sample's 2x2 quad (samples i..i+1, j..j+1; the last row / column repeated)
+    lo = cv2.erode(z, _QUAD, anchor=(0, 0), borderType=cv2.BORDER_REPLICATE)  # [H, W]
+    hi = cv2.dilate(z, _QUAD, anchor=(0, 0), borderType=cv2.BORDER_REPLICATE)  # [H, W]
     hi -= lo  # the quad's spread
     lo *= np.float32(max_rel_spread)
     rough = (hi > lo) | ((lo == 0) & (hi > 0))  # [H, W]: a quad with an edge, or valid next to invalid
@@ -194,8 +195,9 @@ def resample_depth(depth: np.ndarray, crop: CoverCrop, max_rel_spread: float = M
     flat = rows.reshape(-1)
     out = flat.take(tap0)  # [h, w]
     out += wx.astype(np.float32) * (flat.take(tap1) - out)  # [h, w] plain bilinear (0 inside invalid areas)
-    edge = np.nonzero(rough.reshape(-1).take(quad))
-    if edge[0].size:
+    flat_edge = np.flatnonzero(rough.reshape(-1).take(quad))  # [n] (flat: 10x faster than a 2-D nonzero)
+    if flat_edge.size:
+        edge = np.divmod(flat_edge, crop.out_w)  # (rows [n], cols [n])
         out[edge] = _edge_values(z, edge, (r0, r1, wy), (c0, c1, wx), crop, max_rel_spread)
     return out
 
