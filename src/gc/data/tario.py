@@ -12,9 +12,10 @@ Image members (``.jpg``, ``.png``) are also checked for completeness once, when 
 (:func:`gcrafter.media.integrity.check_image_bytes`): the index says so (``"images": "checked"``) and lists
 the members that failed (``"incomplete"``). A member read through such an index whose CRC-32 matches is
 therefore known complete (:attr:`LazyMember.checked`), and decoding does not walk its structure again; the
-incomplete ones, and every member of an older index or of a shard read whole, are checked when decoded. A shard without an index (or not a local file)
-is read whole by webdataset's tar reader, with one warning per shard. Errors go to the webdataset
-``handler``, like ``tarfile_to_samples``.
+incomplete ones, and every member of an older index or of a shard read whole, are checked when decoded.
+
+A shard without an index (or not a local file) is read whole by webdataset's tar reader, with one warning
+per shard. Errors go to the webdataset ``handler``, like ``tarfile_to_samples``.
 """
 
 from __future__ import annotations
