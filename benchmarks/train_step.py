@@ -47,6 +47,17 @@ STAGES = {  # name: (frames, per-device batch)
 TINY_FRAMES = {"vae1": (1, 2), "vae2": (4, 1), "unet1": (4, 1), "unet2": (8, 1)}
 
 
+def optimizer_step(loss: torch.Tensor, opt: torch.optim.Optimizer, params, device: torch.device) -> None:
+    """One bare training update after the loss: backward, clip the gradient norm to 1, step; waits for the GPU
+    so a step's time is the time of its work."""
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    torch.nn.utils.clip_grad_norm_(params, 1.0)
+    opt.step()
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
 def _rss_mib() -> float:
     with open("/proc/self/statm") as f:
         return int(f.read().split()[1]) * resource.getpagesize() / 2**20
@@ -175,12 +186,7 @@ def worker(args) -> dict:
         t0 = time.perf_counter()
         with amp:
             loss = loss_fn(batch)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(params, 1.0)
-        opt.step()
-        if device.type == "cuda":
-            torch.cuda.synchronize(device)
+        optimizer_step(loss, opt, params, device)
         return time.perf_counter() - t0
 
     warm = one_step()

@@ -30,6 +30,7 @@ import time
 from pathlib import Path
 
 import torch
+from train_step import optimizer_step
 
 from gcrafter.models.svd_vae import SVD_XT_VAE_CONFIG
 from gcrafter.models.tiny import TINY_PMAP_VAE, TINY_SVD_VAE
@@ -130,12 +131,7 @@ def worker(args) -> dict:
             b = {k: v.to(device) if torch.is_tensor(v) else v for k, v in batch.items()}
             b["targets"] = make_targets(b)
             loss, _, _ = task.step(b, "train")
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(params, 1.0)
-            opt.step()
-            if device.type == "cuda":
-                torch.cuda.synchronize(device)
+            optimizer_step(loss, opt, params, device)
     wall = [b - a for a, b in zip(starts_wall, starts_wall[1:])][args.warmup:]
     cpu = [b - a for a, b in zip(starts_cpu, starts_cpu[1:])][args.warmup:]
     peak = (torch.cuda.max_memory_allocated(device) / 2**20 if device.type == "cuda"
