@@ -77,7 +77,7 @@ def realised(root: Path, mode: str, frames: int, seed: int) -> dict[str, float]:
                          epoch_batches=10**6, pin_memory=False)
     counts: Counter = Counter()
     for batch in dm.train_stream():
-        T = batch["depth"].shape[1]
+        T = batch["rgb"].shape[1]
         for key in batch["key"]:
             counts[key.split("/", 1)[0]] += T
         if sum(counts.values()) >= frames:

@@ -9,8 +9,10 @@ in one process (the loader with ``num_workers=0`` vs plain decoding): the per-wo
 shared machine; its ``+zoom`` rows add the paper's random-resize augmentation. The wall-clock rows with
 workers also pay for handing batches to the main process (torch's shared-memory hand-over), which the
 bound does not; the line after the tables gives that hand-over's own cost per frame (``share_memory_`` of
-a batch's tensors, one process), and the bound it leaves for the 2-worker rows. The headline
-``loader_vs_decode`` is the worst wall-clock row's ratio.
+a batch's tensors, one process). The loader hands over depth as its uint16 codes; the float32 depth, its
+mask-aware resample and the clip scale are made on the training device after the transfer
+(:func:`gcrafter.data.decode.finish_depth`), which this benchmark times separately on the CPU. The
+headline ``loader_vs_decode`` is the worst wall-clock row's ratio.
 
 Two shard sets are measured: ``clean``, the procedural synthetic set (smooth images, ~90 KB a frame), and
 ``textured``, the same scenes with sensor-like noise (RGB sigma 4, depth 0.2 %), whose ~320 KB frames are
@@ -38,6 +40,7 @@ from data_prep.readers.base import RawFrame
 from data_prep.synthetic import SyntheticReader, ensure_synthetic_shards
 from gcrafter.data.codec import member
 from gcrafter.data.datamodule import ShardDataModule
+from gcrafter.data.decode import finish_depth
 from gcrafter.data.shards import list_shards
 from gcrafter.data.tario import member_bytes, tar_samples
 
@@ -106,16 +109,30 @@ def decode_bound(frames: list[tuple[bytes, bytes]], procs: int, pool=None) -> tu
 
 
 def handover_ms_per_frame(batch_size: int, height: int = 320, width: int = 640, repeats: int = 20) -> float:
-    """Median ms per frame of moving one image-mode batch's tensors (``rgb``, ``depth``, ``mask``, ``K``, as
-    the loader makes them) into shared memory, which torch does for every batch a worker hands over."""
+    """Median ms per frame of moving one image-mode batch's tensors (``rgb``, ``K``, the depth codes and their
+    factors, as the loader makes them) into shared memory, which torch does for every batch a worker hands
+    over."""
     times = []
     for _ in range(repeats):
-        batch = [torch.ones(batch_size, 1, height, width, 3, dtype=torch.uint8),
-                 torch.ones(batch_size, 1, height, width), torch.ones(batch_size, 1, height, width, dtype=torch.bool),
-                 torch.ones(batch_size, 1, 4)]
+        batch = [torch.ones(batch_size, 1, height, width, 3, dtype=torch.uint8), torch.ones(batch_size, 1, 4),
+                 torch.ones(batch_size, 2, 256)]
+        batch += [torch.ones(1, height, width, dtype=torch.int16) for _ in range(batch_size)]
         t = time.perf_counter()
         for tensor in batch:
             tensor.share_memory_()
+        times.append(time.perf_counter() - t)
+    return float(np.median(times)) * 1e3 / batch_size
+
+
+def finish_ms_per_frame(root: str, batch_size: int, zoom: tuple[float, float], repeats: int = 5) -> float:
+    """Median ms per frame of :func:`finish_depth` (codes -> resampled, normalised float32 depth and mask) on
+    this CPU, one thread: the depth work the training device does after the transfer."""
+    it = iter(make_module(root, "image", 0, repeats, batch_size, 1, zoom).train_dataloader())
+    times = []
+    for _ in range(repeats):
+        batch = next(it)
+        t = time.perf_counter()
+        finish_depth(batch)
         times.append(time.perf_counter() - t)
     return float(np.median(times)) * 1e3 / batch_size
 
@@ -144,7 +161,7 @@ def loader_fps(root: str, mode: str, workers: int, batches: int, batch_size: int
     n, t, c = 0, time.perf_counter(), time.process_time()
     for _ in range(batches):
         b = next(it)
-        n += b["depth"].shape[0] * b["depth"].shape[1]
+        n += b["rgb"].shape[0] * b["rgb"].shape[1]
     return n / (time.perf_counter() - t), n / (time.process_time() - c)
 
 
@@ -190,6 +207,8 @@ def main(argv: list[str] | None = None) -> int:
                     cpu_rows.append((name, kb, label, cpu, ref))
                     figures[f"{name}_{mode}{tag}_per_worker_cpu_vs_decode"] = round(cpu / ref, 3)
             figures[f"{name}_decode_fps_1"] = round(best[("decode", 1)][0], 1)
+            for tag, zoom in (("", (1.0, 1.0)), ("_zoom", PAPER_ZOOM)):
+                figures[f"{name}_finish{tag}_cpu_ms_per_frame"] = round(finish_ms_per_frame(root, args.batch_size, zoom), 3)
     print(f"{'set':<9} {'mode':<6} {'workers':>7} {'loader fr/s':>12} {'decode fr/s':>12} {'ratio':>6}   (wall clock)")
     for name, mode, w, fps, ref in rows:
         print(f"{name:<9} {mode:<6} {w:>7} {fps:>12.1f} {ref:>12.1f} {fps / ref:>6.2f}")
@@ -205,6 +224,8 @@ def main(argv: list[str] | None = None) -> int:
     shares = ", ".join(f"{handover / ms:.2f}x a {name} decode" for name, ms in decode_ms.items())
     print(f"hand-over to the main process (torch moves each batch into shared memory; 320x640 image batches, "
           f"one process): {handover:.2f} ms a frame ({shares}); the workers pay it, the decode bound does not")
+    finish = ", ".join(f"{k[: -len('_cpu_ms_per_frame')]} {v:.2f} ms" for k, v in figures.items() if "_finish" in k)
+    print(f"depth from the codes on the training device (finish_depth; here on this CPU, one thread, a frame): {finish}")
     worst = min(rows, key=lambda r: r[3] / r[4])
     print(f"worst wall-clock row: {worst[0]} {worst[1]} {worst[2]} workers, loader / decode = "
           f"{worst[3] / worst[4]:.2f} (must stay >= {MIN_LOADER_VS_DECODE})")

@@ -10,15 +10,18 @@ import numpy as np
 import pytest
 import torch
 import webdataset as wds
+from lightning.fabric.utilities.apply_func import move_data_to_device
 
 from data_prep.build import BuildOptions
 from data_prep.shards.codec import decode_depth, decode_depth_png, encode_depth, encode_depth_png
 from data_prep.shards.writer import AtomicShardWriter
 from data_prep.synthetic import ensure_synthetic_shards
 from gcrafter.data.datamodule import ShardDataModule
+from gcrafter.data.decode import decode_window, finish_depth
+from gcrafter.data.resample import resample_depth, zoom_crop
 from gcrafter.data.shards import ShardsNotFound
 from gcrafter.data.stream import SKIPPED, _Filler, _Job, split_urls
-from gcrafter.data.tario import tar_samples
+from gcrafter.data.tario import member_bytes, tar_samples
 from gcrafter.geometry import clip_scale, depth_to_points
 from tests.data_fixtures import build_fake
 
@@ -55,6 +58,11 @@ def _dm(root, **kw):
     return ShardDataModule(**base)
 
 
+def _finished(loader):
+    """The loader's batches as a training step sees them: depth made from the handed-over codes."""
+    return [finish_depth(b) for b in loader]
+
+
 def _check_contract(b, B, T, h, w):
     assert b["rgb"].dtype == torch.uint8 and b["rgb"].shape == (B, T, 3, h, w)
     assert b["depth"].dtype == torch.float32 and b["depth"].shape == (B, T, h, w)
@@ -70,7 +78,7 @@ def test_image_mode_contract_and_values(shards):
     dm = _dm(shards)
     loader = dm.train_dataloader()
     assert len(loader) == 3
-    batches = list(loader)
+    batches = _finished(loader)
     assert len(batches) == 3
     for b in batches:
         _check_contract(b, 3, 1, 16, 32)
@@ -87,7 +95,7 @@ def test_image_mode_contract_and_values(shards):
 def test_clip_mode_windows_share_T_and_scale(shards):
     dm = _dm(shards, num_frames=(2, 4), epoch_batches=8)
     seen = set()
-    for b in dm.train_dataloader():
+    for b in _finished(dm.train_dataloader()):
         B, T = b["depth"].shape[:2]
         assert 2 <= T <= 4 and B == 3
         seen.add(T)
@@ -108,7 +116,7 @@ def test_clip_mode_windows_share_T_and_scale(shards):
 
 def test_augmentation_and_downscale_keep_geometry_exact(shards):
     dm = _dm(shards, resolution=(8, 16), random_resize=(1.1, 1.8), epoch_batches=4)
-    for b in dm.train_dataloader():
+    for b in _finished(dm.train_dataloader()):
         _check_contract(b, 3, 1, 8, 16)
         for i, key in enumerate(b["key"]):
             z, K = _stored(shards, key)
@@ -170,7 +178,7 @@ def test_priors_are_decoded_with_the_clip_scale(tmp_path):
         return s
 
     _rewrite(tmp_path / "s", add_prior)
-    b = next(iter(_dm(tmp_path / "s", num_frames=(2, 2)).train_dataloader()))
+    b = finish_depth(next(iter(_dm(tmp_path / "s", num_frames=(2, 2)).train_dataloader())))
     assert b["prior_depth"].dtype == torch.float32 and b["prior_depth"].shape == b["depth"].shape
     assert b["prior_mask"].dtype == torch.bool and torch.equal(b["prior_mask"], b["mask"])
     assert b["prior_nf"].dtype == torch.float32 and b["prior_nf"].shape == (3, 2, 2)
@@ -179,7 +187,7 @@ def test_priors_are_decoded_with_the_clip_scale(tmp_path):
     torch.testing.assert_close(ratio, torch.full_like(ratio, 2.0), rtol=2e-3, atol=0)  # same clip factor
     # without augmentation or resize the normalised focal stays (up to the pixel-centre convention)
     torch.testing.assert_close(b["prior_nf"], torch.tensor([0.6, 0.3]).expand(3, 2, 2), rtol=1e-6, atol=1e-6)
-    ignored = next(iter(_dm(tmp_path / "s", priors="ignore").train_dataloader()))
+    ignored = finish_depth(next(iter(_dm(tmp_path / "s", priors="ignore").train_dataloader())))
     assert "prior_depth" not in ignored
 
 
@@ -199,7 +207,7 @@ def test_corrupt_members_are_skipped_counted_and_logged(tmp_path, caplog):
     truncated.write_bytes(truncated.read_bytes()[:2000])
     SKIPPED.reset()
     with caplog.at_level(logging.WARNING, logger="gcrafter.data.stream"):
-        batches = list(_dm(tmp_path / "s", num_frames=(CLIP, CLIP), epoch_batches=12).train_dataloader())
+        batches = _finished(_dm(tmp_path / "s", num_frames=(CLIP, CLIP), epoch_batches=12).train_dataloader())
     assert len(batches) == 12
     for b in batches:
         assert "seq_0/000000" not in b["key"] and "seq_1/000004" not in b["key"]
@@ -210,7 +218,7 @@ def test_corrupt_members_are_skipped_counted_and_logged(tmp_path, caplog):
 
     # with workers, each batch names its worker and that worker's count: the task sums the latest per worker
     latest: dict[int, int] = {}
-    for b in _dm(tmp_path / "s", num_frames=(CLIP, CLIP), epoch_batches=12, num_workers=2).train_dataloader():
+    for b in _finished(_dm(tmp_path / "s", num_frames=(CLIP, CLIP), epoch_batches=12, num_workers=2).train_dataloader()):
         worker, count = (int(v) for v in b["data_skipped"])
         assert count >= latest.get(worker, 0)
         latest[worker] = count
@@ -241,8 +249,8 @@ def test_targets_are_made_after_transfer(shards):
 
 def test_validation_is_fixed_and_falls_back_to_train(shards):
     dm = _dm(shards, num_frames=(1, 3), val_clips=3, val_batch_size=2)
-    a = list(dm.val_dataloader())
-    b = list(dm.val_dataloader())
+    a = _finished(dm.val_dataloader())
+    b = _finished(dm.val_dataloader())
     assert [x["key"] for x in a] == [x["key"] for x in b] == [["fake/seq_0/000000", "fake/seq_0/000004"],
                                                                ["fake/seq_1/000000"]]
     assert a[0]["depth"].shape == (2, 3, 16, 32) and torch.equal(a[0]["depth"], b[0]["depth"])
@@ -267,7 +275,7 @@ def test_split_urls_is_disjoint_and_falls_back():
 
 def test_worker_processes_deliver_batches(shards):
     dm = _dm(shards, num_workers=2, epoch_batches=4, persistent_workers=False)
-    batches = list(dm.train_dataloader())
+    batches = _finished(dm.train_dataloader())
     assert len(batches) == 4
     _check_contract(batches[0], 3, 1, 16, 32)
 
@@ -280,7 +288,7 @@ def test_ensure_synthetic_builds_once(tmp_path):
     assert {p.name: p.stat().st_mtime_ns for p in folder.glob("*.tar")} == stamp
     dm = ShardDataModule(root=str(tmp_path), datasets={"synthetic": 1}, batch_size=2, num_workers=0,
                          num_frames=(2, 2), epoch_batches=1, resolution=(12, 24))
-    b = next(iter(dm.train_dataloader()))
+    b = finish_depth(next(iter(dm.train_dataloader())))
     assert b["depth"].shape == (2, 2, 12, 24) and b["key"][0].startswith("synthetic/scene_0000/")
 
 
@@ -289,7 +297,7 @@ def test_the_module_builds_synthetic_shards_through_the_given_callable(tmp_path)
     dm = ShardDataModule(root=str(tmp_path), datasets={"synthetic": 1}, batch_size=1, num_workers=0,
                          num_frames=(2, 2), epoch_batches=1, build_synthetic=build)
     dm.prepare_data()
-    assert next(iter(dm.train_dataloader()))["depth"].shape == (1, 2, 24, 48)
+    assert finish_depth(next(iter(dm.train_dataloader())))["depth"].shape == (1, 2, 24, 48)
     with pytest.raises(ValueError, match="build_synthetic must be a callable"):
         ShardDataModule(root=str(tmp_path), build_synthetic=True)
 
@@ -316,8 +324,8 @@ def _same(a, b):
 def test_worker_batches_do_not_depend_on_loader_settings_and_stay_intact_when_kept(shards, mode):
     nf = (1, 1) if mode == "image" else (2, 4)
     kw = dict(num_frames=nf, num_workers=2, epoch_batches=10, pin_memory=False)
-    kept = list(_dm(shards, persistent_workers=False, prefetch_factor=2, **kw).train_dataloader())
-    other = list(_dm(shards, persistent_workers=True, prefetch_factor=4, **kw).train_dataloader())
+    kept = _finished(_dm(shards, persistent_workers=False, prefetch_factor=2, **kw).train_dataloader())
+    other = _finished(_dm(shards, persistent_workers=True, prefetch_factor=4, **kw).train_dataloader())
     assert len(kept) == len(other) == 10
     assert all(_same(a, b) for a, b in zip(kept, other))  # the consumer kept every batch while workers went on
     for b in kept:
@@ -329,7 +337,7 @@ def test_persistent_workers_give_the_same_batches_every_run_and_new_ones_every_e
                    pin_memory=False).train_dataloader() for _ in range(2)]
     epochs = []
     for _ in range(3):
-        got, want = list(loaders[0]), list(loaders[1])
+        got, want = _finished(loaders[0]), _finished(loaders[1])
         assert len(got) == 6 and all(_same(a, b) for a, b in zip(got, want))
         epochs.append([b["key"] for b in got])
     assert epochs[0] != epochs[1] != epochs[2]
@@ -339,5 +347,52 @@ def test_a_broken_clip_without_replacement_shrinks_the_batch(shards):
     url = sorted(str(p) for p in (shards / "fake").glob("train-*.tar"))[0]
     good = next(iter(tar_samples([{"url": url}], lambda e: True)))
     broken = {k: v for k, v in good.items() if not k.endswith("depth.png")}  # no depth members
-    batch = _Filler(None, "ignore").fill([_Job(good, [0, 1], 1.0), _Job(broken, [0, 1], 1.0)], None, 2)
+    batch = finish_depth(_Filler(None, "ignore").fill([_Job(good, [0, 1], 1.0), _Job(broken, [0, 1], 1.0)], None, 2))
     assert batch["depth"].shape[:2] == (1, 2) and batch["rgb"].shape[:2] == (1, 2) and len(batch["key"]) == 1
+
+
+def _first_sample(root):
+    url = sorted(str(p) for p in (root / "fake").glob("train-*.tar"))[0]
+    return next(iter(tar_samples([{"url": url}], lambda e: True)))
+
+
+def test_clips_stored_at_different_sizes_share_a_batch(shards, tmp_path):
+    other = tmp_path / "other"  # the same scenes stored at 20x40 instead of 16x32
+    build_fake(tmp_path, out=other, opts=BuildOptions(clip_len=CLIP, height=20, width=40, shard_frames=8,
+                                                      progress=False), n_seq=1, n_frames=8, height=24, width=40)
+    a, b = _first_sample(shards), _first_sample(other)
+    filler = _Filler((16, 32), "ignore")
+    raw = filler.fill([_Job(a, [0, 1], 1.0), _Job(b, [0, 1], 1.3)], None, 2)
+    assert isinstance(raw["depth_codes"]["depth"], list)  # codes of two stored sizes go over as a list
+    assert [c.shape for c in raw["depth_codes"]["depth"]] == [(2, 16, 32), (2, 20, 40)]
+    batch = finish_depth(raw)
+    _check_contract(batch, 2, 2, 16, 32)
+    uniform = finish_depth(filler.fill([_Job(a, [0, 1], 1.0), _Job(a, [0, 1], 1.0)], None, 2))
+    assert torch.equal(batch["depth"][0], uniform["depth"][0])  # one clip decodes the same in either batch
+
+
+@pytest.mark.gpu
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_depth_is_made_the_same_on_the_gpu(shards):
+    raw = _Filler((12, 24), "ignore").fill([_Job(_first_sample(shards), [0, 1, 2], 1.4)], None, 3)
+    on_gpu = finish_depth(_to(raw, "cuda"))
+    on_cpu = finish_depth(raw)
+    torch.testing.assert_close(on_gpu["depth"].cpu(), on_cpu["depth"], rtol=1e-6, atol=1e-6)
+    assert torch.equal(on_gpu["mask"].cpu(), on_cpu["mask"])
+
+
+def _to(batch, device):
+    """A copy of a handed-over batch with its tensors on ``device`` (what Lightning's transfer does)."""
+    return move_data_to_device(dict(batch), device)
+
+
+def test_finished_depth_is_the_codec_table_through_the_resample_rule(shards):
+    s = _first_sample(shards)
+    meta = json.loads(member_bytes(s["meta.json"]))
+    got = decode_window(s, [0, 1], (12, 24), zoom=1.4)  # codes -> finish_depth, on the CPU
+    crop = zoom_crop(meta["height"], meta["width"], 12, 24, 1.4)
+    want = np.stack([resample_depth(decode_depth(decode_depth_png(member_bytes(s[f"{i:03d}.depth.png"])),
+                                                 *meta["depth_range"]), crop) for i in (0, 1)])  # [2, 12, 24]
+    np.testing.assert_array_equal(got["mask"][0].numpy(), want > 0)
+    scale = want[want > 0].astype(np.float64).mean()  # the clip's shared scale
+    np.testing.assert_allclose(got["depth"][0].numpy() * scale, want, rtol=1e-6)

@@ -10,6 +10,7 @@ import pytest
 
 from data_prep.build import BuildOptions
 from gcrafter.data.datamodule import ShardDataModule
+from gcrafter.data.decode import finish_depth
 from gcrafter.data.stream import TrainStream
 from tests.data_fixtures import build_fake
 
@@ -30,6 +31,7 @@ def _module(root: Path, mode: str = "image") -> ShardDataModule:
 
 def _fingerprint(batch: dict) -> tuple:
     """What a batch drew: its keys, T and its exact depth (the zoom shows in it)."""
+    batch = finish_depth(batch)
     return tuple(batch["key"]), batch["depth"].shape[1], float(batch["depth"].double().sum())
 
 

@@ -79,7 +79,7 @@ def test_partly_decodable_members_are_counted_and_skipped(tmp_path, caplog, mode
     with caplog.at_level(logging.WARNING, logger="gcrafter.data.stream"):
         it = iter(dm.train_stream())
         batches = [next(it) for _ in range(30)]
-    assert all(b["depth"].shape[0] == 2 for b in batches)  # full batches from the intact frames
+    assert all(b["rgb"].shape[0] == len(b["depth_codes"]["depth"]) == 2 for b in batches)  # full batches, intact frames
     assert SKIPPED.counts["CorruptMember"] >= 2
     assert batches[-1]["data_skipped"][1] == SKIPPED.total()
     log = caplog.text

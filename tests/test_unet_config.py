@@ -60,6 +60,8 @@ def test_table5_rows_compose():
     r4 = _compose(base + ["+unet_ablation=r4_no_pmap_vae"])  # Table 3: no point-map VAE, otherwise r3_full
     assert r4.model.latent_space == "disparity" and r4.prior.name == "moge" and r4.model.vae_from is None
     assert r3.model.latent_space == "point_map"
+    # checkpoints are ranked by a metric the row logs: Rel^d without a point map, Rel^p otherwise
+    assert r4.callbacks.checkpoint.monitor == "val/rel_d" and r3.callbacks.checkpoint.monitor == "val/rel_p"
     s2 = _compose(["+experiment=unet_stage2", "+sweep=unet_ablation_stage2", "sweep_from=/runs/s1",
                    "+unet_ablation=r2_no_prior"])
     assert s2.init_from == "/runs/s1/r2_no_prior" and s2.model.vae_from is None and s2.prior.name == "none"

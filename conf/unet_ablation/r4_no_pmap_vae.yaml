@@ -7,3 +7,6 @@
 unet_ablation_name: r4_no_pmap_vae
 model:
   latent_space: disparity
+callbacks:
+  checkpoint:
+    monitor: val/rel_d            # no point map to score: checkpoints are ranked by Rel^d

@@ -30,6 +30,7 @@ __all__ = [
     "decode_depth_png",
     "decode_meta",
     "decode_rgb_jpeg",
+    "depth_factors",
     "depth_lut",
     "depth_range",
     "encode_depth",
@@ -104,17 +105,22 @@ def encode_depth(depth: np.ndarray, mask: np.ndarray, dmin: float, dmax: float) 
     return codes
 
 
-def depth_lut(dmin: float, dmax: float) -> np.ndarray:
-    """Code -> depth table ``[65536]`` float32 (``lut[0] = 0``): decoding is ``lut[codes]``.
+def depth_factors(dmin: float, dmax: float) -> np.ndarray:
+    """``[2, 256]`` float32 ``(hi, lo)``: a code ``q`` decodes to ``hi[q // 256] * lo[q % 256]`` (``q > 0``).
 
-    Built as an outer product ``dmin * exp(r * (q - 1)) = hi[q // 256] * lo[q % 256]`` of two 256-entry
-    float64 exponentials (``r`` the code step): 512 ``exp`` instead of 65536, relative error below 2e-7.
+    ``dmin * exp(r * (q - 1))`` (``r`` the code step) split into two 256-entry float64 exponentials: 512
+    ``exp`` instead of 65536, relative error below 2e-7. :func:`depth_lut` tabulates it; the training
+    loader hands the factors to the device, which decodes there.
     """
     step = _log_ratio(dmin, dmax) / (MAX_CODE - 1)
     hi = np.exp(step * (256.0 * _BYTE_STEPS - 1.0)) * dmin  # [256] float64: q // 256, with the "- 1" of q - 1
-    lo = np.exp(step * _BYTE_STEPS)  # [256] float64: q % 256
-    out = np.empty(MAX_CODE + 1, np.float32)  # [65536]
-    np.multiply.outer(hi.astype(np.float32), lo.astype(np.float32), out=out.reshape(256, 256))  # [256, 256]
+    return np.stack([hi, np.exp(step * _BYTE_STEPS)]).astype(np.float32)  # [2, 256]
+
+
+def depth_lut(dmin: float, dmax: float) -> np.ndarray:
+    """Code -> depth table ``[65536]`` float32 (``lut[0] = 0``): decoding is ``lut[codes]``."""
+    hi, lo = depth_factors(dmin, dmax)
+    out = np.multiply.outer(hi, lo).reshape(-1)  # [65536]
     out[0] = 0.0
     return out
 

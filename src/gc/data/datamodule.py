@@ -3,8 +3,9 @@
 Training batches come from :class:`~gcrafter.data.stream.TrainStream` (resampled, mixed, batched inside
 the workers), with exactly ``epoch_batches`` batches per epoch on every rank; validation batches from a
 fixed :class:`~gcrafter.data.stream.ValStream`. After the batch reaches the device,
-``on_after_batch_transfer`` makes ``rgb`` contiguous and adds ``batch["targets"] = make_targets(batch,
-representation)`` (see :mod:`gcrafter.data.targets`); the compact keys of the batch contract stay as they are.
+``on_after_batch_transfer`` makes depth from the handed-over codes (:func:`~gcrafter.data.decode.finish_depth`),
+makes ``rgb`` contiguous and adds ``batch["targets"] = make_targets(batch, representation)`` (see
+:mod:`gcrafter.data.targets`); the compact keys of the batch contract stay as they are.
 """
 
 from __future__ import annotations
@@ -255,8 +256,8 @@ class ShardDataModule(L.LightningDataModule):
     # -------------------------------------------------------------------------------------- device
 
     def on_after_batch_transfer(self, batch, dataloader_idx: int):
-        """Add float targets computed on the device: ``batch["targets"] = make_targets(batch, ...)``."""
-        if isinstance(batch, dict) and "depth" in batch and "targets" not in batch:
+        """On the device: depth from the handed-over codes, then ``batch["targets"] = make_targets(batch, ...)``."""
+        if isinstance(batch, dict) and ("depth" in batch or "depth_codes" in batch) and "targets" not in batch:
             batch["rgb"] = batch["rgb"].contiguous()  # [B, T, 3, H, W]
             batch["targets"] = make_targets(batch, self.representation, self.robust_disparity)
         return batch

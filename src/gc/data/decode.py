@@ -1,18 +1,20 @@
-"""Decode the chosen frames of shard samples straight into batch tensors (the batch contract).
+"""Decode the chosen frames of shard samples into batch tensors (the batch contract), in two steps.
 
-Only the frames of the chosen window are decoded (a sample's other members stay bytes). RGB JPEGs are
-decoded with OpenCV, depth PNGs as uint16 codes turned into float32 depth through the clip's lookup table,
-then resampled by the mask-aware rule of :func:`gcrafter.data.resample.resample_depth` (bilinear on a smooth
-surface, never blending across a depth edge or with an invalid pixel; the mask is the nearest sample's);
-each clip is divided by its shared scale, the mean valid z over its frames (the rule of
-:func:`gcrafter.geometry.clip_scale`), and stays float32, so the 16-bit codec is the only loss of precision.
-Priors, when present, are decoded the same way and divided by the same factor.
-
-Batch tensors are allocated once per batch and filled clip by clip: no per-clip stacking copies.
+Only the frames of the chosen window are decoded (a sample's other members stay bytes). In the worker,
+:func:`decode_into` decodes RGB JPEGs with OpenCV and resamples them to the batch size, computes ``K``, and
+decodes depth PNGs only to their uint16 codes, handed over with the clip's code factors and crop
+(``batch["depth_codes"]``: 2 bytes a pixel instead of 5, and no depth work on the worker's CPU). On the
+training device, :func:`finish_depth` turns codes into float32 depth, resamples it by the mask-aware rule
+of :func:`gcrafter.data.resample.resample_depth_frames` (bilinear on a smooth surface, never blending
+across a depth edge or with an invalid pixel; the mask is the nearest sample's) and divides each clip by its
+shared scale, the mean valid z over its frames (the rule of :func:`gcrafter.geometry.clip_scale`), so the
+16-bit codec is the only loss of precision. Priors, when present, go the same way and are divided by the
+same factor.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 
 import numpy as np
@@ -20,18 +22,11 @@ import torch
 
 from gcrafter.geometry import CoverCrop
 
-from .codec import CorruptMember, decode_depth_png, decode_meta, decode_rgb_jpeg, depth_lut, member
-from .resample import (
-    crop_intrinsics_np,
-    crop_intrinsics_one,
-    is_identity,
-    resample_depth,
-    resample_rgb,
-    zoom_crop,
-)
+from .codec import CorruptMember, decode_depth_png, decode_meta, decode_rgb_jpeg, depth_factors, member
+from .resample import crop_intrinsics_np, crop_intrinsics_one, resample_depth_frames, resample_rgb, zoom_crop
 from .tario import known_complete, member_bytes
 
-__all__ = ["BatchBuffer", "clip_start", "decode_into", "decode_window", "has_priors", "sample_meta"]
+__all__ = ["BatchBuffer", "clip_start", "decode_into", "decode_window", "finish_depth", "has_priors", "sample_meta"]
 
 MIN_SCALE = 1e-3  # clip_scale's lower clamp
 
@@ -82,13 +77,6 @@ def _member(sample: dict, name: str) -> tuple[bytes, bool]:
     return member_bytes(value), known_complete(value)
 
 
-def _codes(sample: dict, name: str, height: int, width: int) -> np.ndarray:
-    codes = decode_depth_png(*_member(sample, name))
-    if codes.shape != (height, width):
-        raise CorruptMember(f"{sample.get('__key__')}: {name} is {codes.shape}, meta says {(height, width)}")
-    return codes
-
-
 def _zoom_nf(nf: np.ndarray, crop: CoverCrop) -> np.ndarray:
     """Released ``(nfx, nfy)`` (``x/z = nfx * linspace(-1, 1, W)``) after a resize + crop; ``[T, 2]``."""
     sx = (crop.out_w - 1) / max(crop.in_w - 1, 1) / crop.scale_x
@@ -97,54 +85,88 @@ def _zoom_nf(nf: np.ndarray, crop: CoverCrop) -> np.ndarray:
 
 
 class BatchBuffer:
-    """Preallocated tensors of one batch: ``B`` clips of ``T`` frames at ``h x w``.
+    """One batch of ``B`` clips of ``T`` frames at ``h x w``, as the worker hands it over.
 
     ``rgb`` is stored channels-last ``[B, T, h, w, 3]`` (what OpenCV decodes) and exposed by :meth:`batch`
-    as a ``[B, T, 3, h, w]`` view.
+    as a ``[B, T, 3, h, w]`` view. Depth (and priors) stay codes: per clip ``[T, H, W]`` at the stored size
+    (uint16 bits in an int16 tensor), its ``[2, 256]`` code factors (:func:`depth_factors`) and its crop.
     """
 
     def __init__(self, B: int, T: int, h: int, w: int, priors: bool = False) -> None:
-        specs = {"rgb": ((B, T, h, w, 3), torch.uint8), "depth": ((B, T, h, w), torch.float32),
-                 "mask": ((B, T, h, w), torch.bool), "K": ((B, T, 4), torch.float32)}
+        specs = {"rgb": ((B, T, h, w, 3), torch.uint8), "K": ((B, T, 4), torch.float32),
+                 "factors": ((B, 2, 256), torch.float32)}
         if priors:
-            specs.update(prior_depth=((B, T, h, w), torch.float32), prior_mask=((B, T, h, w), torch.bool),
-                         prior_nf=((B, T, 2), torch.float32))
+            specs.update(prior_nf=((B, T, 2), torch.float32), prior_factors=((B, 2, 256), torch.float32))
         self.B, self.T = B, T
         self.t = {k: torch.empty(shape, dtype=dtype) for k, (shape, dtype) in specs.items()}
         self.np = {k: v.numpy() for k, v in self.t.items()}
+        self.codes: dict[str, list] = {k: [None] * B for k in ("depth", "prior", "crop")}  # per clip
         self.keys: list[str] = [""] * B
         self.size = (h, w)
         self.priors = priors
+        self.mixed = False  # clips stored at different sizes: their codes go over as a list
+
+    def rows(self, kind: str, b: int, H: int, W: int) -> torch.Tensor:
+        """Where clip ``b``'s codes of ``kind`` go: row ``b`` of one ``[B, T, H, W]`` tensor sized by the first
+        clip's stored size (one tensor to hand over), or a tensor of its own for a clip stored at another."""
+        shared = self.t.setdefault(kind, torch.empty((self.B, self.T, H, W), dtype=torch.int16))
+        if shared.shape[2:] == (H, W):
+            return shared[b]
+        self.mixed = True
+        return torch.empty((self.T, H, W), dtype=torch.int16)
 
     def batch(self) -> dict:
-        """The batch contract: ``rgb [B, T, 3, h, w]`` uint8 (channels-last view) and the other tensors."""
-        out = {k: v for k, v in self.t.items() if k != "rgb"}
-        out["rgb"] = self.t["rgb"].permute(0, 1, 4, 2, 3)  # [B, T, 3, h, w]
-        out["key"] = list(self.keys)
+        """``rgb [B, T, 3, h, w]`` uint8 (channels-last view), ``K``, ``key``, ``prior_nf`` with priors, and
+        ``depth_codes`` (what :func:`finish_depth` turns into ``depth``, ``mask`` and the prior tensors)."""
+        def codes(kind: str):
+            return list(self.codes[kind]) if self.mixed else self.t[kind]
+
+        raw = {"depth": codes("depth"), "crop": list(self.codes["crop"]), "factors": self.t["factors"]}
+        out = {"rgb": self.t["rgb"].permute(0, 1, 4, 2, 3), "K": self.t["K"], "key": list(self.keys)}  # [B, T, 3, h, w]
+        if self.priors:
+            out["prior_nf"] = self.t["prior_nf"]
+            raw.update(prior=codes("prior"), prior_factors=self.t["prior_factors"])
+        out["depth_codes"] = raw
         return out
 
 
-def _depth_frames(sample: dict, kind: str, positions: list[int], lut: np.ndarray, crop: CoverCrop,
-                  depth: np.ndarray, mask: np.ndarray) -> None:
-    """Decode ``NNN.<kind>`` of ``positions`` frame by frame into ``depth [T, h, w]`` (float32, 0 = invalid:
-    codes through ``lut``, then :func:`resample_depth` by ``crop``) and ``mask [T, h, w]``, in place."""
-    identity = is_identity(crop)
+def _frame_codes(sample: dict, kind: str, positions: list[int], out: torch.Tensor) -> torch.Tensor:
+    """uint16 codes of ``NNN.<kind>`` of ``positions`` into ``out [T, H, W]`` (int16 holding the bits)."""
+    view = out.numpy().view(np.uint16)  # [T, H, W]
     for t, p in enumerate(positions):
-        codes = _codes(sample, member(p, kind), crop.in_h, crop.in_w)  # [H, W] uint16
-        if identity:  # the table's values are finite and >= 0 (0 = invalid): nothing to resample or clean
-            np.take(lut, codes, out=depth[t], mode="clip")  # [h, w] (mode "clip": no buffered copy)
-        else:
-            depth[t] = resample_depth(lut[codes], crop, clean=True)  # [h, w]
-        np.greater(depth[t], 0, out=mask[t])
+        codes = decode_depth_png(*_member(sample, member(p, kind)))
+        if codes.shape != view.shape[1:]:
+            raise CorruptMember(f"{sample.get('__key__')}: frame {p} {kind} is {codes.shape}, meta says {view.shape[1:]}")
+        view[t] = codes
+    return out
 
 
-def _normalise(depth: np.ndarray, mask: np.ndarray, scale: float | None) -> float:
-    """Divide ``depth [T, h, w]`` by ``scale`` in place; ``scale=None`` uses the mean valid depth. Returns it."""
-    if scale is None:
-        count = int(np.count_nonzero(mask))
-        scale = max(float(torch.from_numpy(depth).sum()) / count, MIN_SCALE) if count else 1.0  # torch: 3x numpy
-    np.multiply(depth, np.float32(1.0 / scale), out=depth)
-    return scale
+def _depths(codes, factors: torch.Tensor, crops: list) -> torch.Tensor:
+    """Codes (``[B, T, H, W]`` or a list of ``[T, H, W]``; int16 holding uint16 bits), ``factors [B, 2, 256]``
+    and crops -> resampled float32 depth ``[B, T, h, w]``, 0 = invalid."""
+    out = []
+    for c, f, crop in zip(codes, factors, crops):
+        lut = (f[0][:, None] * f[1][None, :]).reshape(-1)  # [65536] the codec's depth_lut, on the device
+        lut[0] = 0.0
+        z = lut.index_select(0, (c.to(torch.int32) & 0xFFFF).reshape(-1)).view(c.shape)  # [T, H, W] float32
+        out.append(resample_depth_frames(z, CoverCrop(*crop)))  # [T, h, w]
+    return torch.stack(out)
+
+
+def finish_depth(batch: dict) -> dict:
+    """Replace ``batch["depth_codes"]`` (see :class:`BatchBuffer`) by ``depth [B, T, h, w]`` float32 (one
+    scale per clip: mean valid z = 1, 0 = invalid), ``mask [B, T, h, w]`` and, with priors, ``prior_depth``
+    and ``prior_mask`` (divided by the clip's depth scale), on the device the codes are on. In place."""
+    raw = batch.pop("depth_codes")
+    depth = _depths(raw["depth"], raw["factors"], raw["crop"])  # [B, T, h, w]
+    mask = depth > 0  # [B, T, h, w]
+    count = mask.sum(dim=(1, 2, 3))  # [B]
+    scale = torch.where(count > 0, (depth.sum(dim=(1, 2, 3)) / count.clamp_min(1)).clamp_min(MIN_SCALE), 1.0)
+    batch["depth"], batch["mask"] = depth / scale[:, None, None, None], mask
+    if "prior" in raw:
+        prior = _depths(raw["prior"], raw["prior_factors"], raw["crop"])  # [B, T, h, w]
+        batch["prior_depth"], batch["prior_mask"] = prior / scale[:, None, None, None], prior > 0
+    return batch
 
 
 def decode_into(sample: dict, positions: list[int], buf: BatchBuffer, b: int, zoom: float = 1.0) -> None:
@@ -165,26 +187,24 @@ def decode_into(sample: dict, positions: list[int], buf: BatchBuffer, b: int, zo
         if img.shape[:2] != (H, W):
             raise CorruptMember(f"{sample.get('__key__')}: frame {p} RGB is {img.shape[:2]}, meta says {(H, W)}")
         rgb[t] = resample_rgb(img, crop)
-    dr = meta["depth_range"]
-    _depth_frames(sample, "depth.png", positions, depth_lut(*dr), crop, buf.np["depth"][b], buf.np["mask"][b])
-    scale = _normalise(buf.np["depth"][b], buf.np["mask"][b], None)
+    buf.codes["depth"][b] = _frame_codes(sample, "depth.png", positions, buf.rows("depth", b, H, W))
+    buf.np["factors"][b] = depth_factors(*meta["depth_range"])
+    buf.codes["crop"][b] = dataclasses.astuple(crop)
     if len(positions) == 1:  # image mode: 4 numbers, cheaper as floats than through numpy
         buf.np["K"][b, 0] = crop_intrinsics_one(meta["K"][positions[0]], crop)
     else:
         buf.np["K"][b] = crop_intrinsics_np(np.asarray([meta["K"][p] for p in positions], np.float64), crop)
     if buf.priors:
         prior = meta["prior"]
-        pr = prior["depth_range"]
-        _depth_frames(sample, "prior.png", positions, depth_lut(*pr), crop, buf.np["prior_depth"][b],
-                      buf.np["prior_mask"][b])
-        _normalise(buf.np["prior_depth"][b], buf.np["prior_mask"][b], scale)
+        buf.codes["prior"][b] = _frame_codes(sample, "prior.png", positions, buf.rows("prior", b, H, W))
+        buf.np["prior_factors"][b] = depth_factors(*prior["depth_range"])
         buf.np["prior_nf"][b] = _zoom_nf(np.asarray([prior["nf"][p] for p in positions], np.float64), crop)
     buf.keys[b] = f"{meta['dataset']}/{meta['sequence']}/{clip_start(sample) + positions[0]:06d}"
 
 
 def decode_window(sample: dict, positions: list[int], out_size: tuple[int, int] | None = None, zoom: float = 1.0,
                   priors: bool = False) -> dict:
-    """One clip as a batch of one (``[1, T, ...]`` tensors, ``key`` a one-element list).
+    """One clip as a finished batch of one (``[1, T, ...]`` tensors, ``key`` a one-element list).
 
     ``out_size = (h, w)`` cover-resizes the stored frames (``None`` keeps them); see :func:`decode_into`.
     """
@@ -192,4 +212,4 @@ def decode_window(sample: dict, positions: list[int], out_size: tuple[int, int] 
     h, w = out_size if out_size is not None else (int(meta["height"]), int(meta["width"]))
     buf = BatchBuffer(1, len(positions), h, w, priors)
     decode_into(sample, positions, buf, 0, zoom)
-    return buf.batch()
+    return finish_depth(buf.batch())

@@ -1,4 +1,5 @@
-"""Resize + crop of frames with exact intrinsics (numpy/OpenCV, used by the shard builder and the loader).
+"""Resize + crop of frames with exact intrinsics (numpy/OpenCV; depth in torch, on any device), used by the
+shard builder and the loader.
 
 Geometry is a :class:`gcrafter.geometry.CoverCrop`: resize ``in_h x in_w`` to ``resized_h x resized_w``, then
 crop ``[y0:y0+out_h, x0:x0+out_w]``. Output pixel centre ``j`` maps to input coordinate
@@ -23,11 +24,11 @@ import functools
 
 import cv2
 import numpy as np
+import torch
 
 from gcrafter.geometry import CoverCrop, cover_crop_params
 
 MAX_REL_SPREAD = 0.05  # 2x2 depth samples within 5% of each other are one smooth surface (see resample_depth)
-_QUAD = np.ones((2, 2), np.uint8)  # the 2x2 structuring element of a sample's quad (anchor at its top left)
 
 __all__ = [
     "MAX_REL_SPREAD",
@@ -37,6 +38,7 @@ __all__ = [
     "is_identity",
     "nearest_indices",
     "resample_depth",
+    "resample_depth_frames",
     "resample_nearest",
     "resample_rgb",
     "take_nearest",
@@ -148,75 +150,62 @@ def bilinear_taps(crop: CoverCrop) -> tuple[tuple[np.ndarray, ...], tuple[np.nda
             _axis_taps(crop.out_w, crop.x0, crop.in_w, crop.resized_w))
 
 
-@functools.lru_cache(maxsize=256)  # pure; the result's arrays are shared: read them, never modify them
-def _flat_taps(crop: CoverCrop) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Flat indices ``[out_h, out_w]`` of each output pixel's top-left tap into a ``[out_h, in_w]`` array
-    (``c0``) and its top-right one (``c1``), and of its top-left sample into the ``[in_h, in_w]`` input."""
-    (r0, _, _), (c0, c1, _) = bilinear_taps(crop)
-    rows = np.arange(crop.out_h, dtype=np.intp)[:, None] * crop.in_w  # [h, 1]
-    return rows + c0[None, :], rows + c1[None, :], r0[:, None].astype(np.intp) * crop.in_w + c0[None, :]
+@functools.lru_cache(maxsize=64)  # pure; the result's tensors are shared: read them, never modify them
+def _device_taps(crop: CoverCrop, device: torch.device) -> tuple[tuple[torch.Tensor, ...], tuple[torch.Tensor, ...]]:
+    """:func:`bilinear_taps`, :func:`nearest_indices` and the second row / column of each top-left sample's
+    2x2 quad (the border repeated) on ``device``: ``((r0, r1, wy, nr, r0 + 1), (c0, c1, wx, nc, c0 + 1))``."""
+    sizes = (crop.in_h, crop.in_w)
+    return tuple(tuple(torch.from_numpy(a).to(device) for a in (*taps, near, np.minimum(taps[0] + 1, n - 1)))
+                 for taps, near, n in zip(bilinear_taps(crop), nearest_indices(crop), sizes))
 
 
 def resample_depth(depth: np.ndarray, crop: CoverCrop, max_rel_spread: float = MAX_REL_SPREAD,
-                   mask: np.ndarray | None = None, clean: bool = False) -> np.ndarray:
-    """Mask-aware resampling of depth ``[H, W]`` (0 = invalid) -> float32 ``[out_h, out_w]`` (0 = invalid).
-
-    The rule (module docstring): where the samples of the 2x2 footprint are all valid and
-    ``max / min - 1 <= max_rel_spread``, plain bilinear; otherwise the bilinear weights of the samples that
-    are invalid or differ from the nearest sample by more than ``max_rel_spread`` (relative to it) are
-    dropped and the rest renormalised; 0 where the nearest sample is invalid. So a smooth surface is
-    interpolated, an edge stays a step (every output depth lies within ``max_rel_spread`` of its nearest
-    input sample), and an invalid pixel never contributes. ``mask`` (bool ``[H, W]``) marks valid samples
-    when given; otherwise valid means finite and > 0. ``clean``: ``depth`` is float32 and already finite and
-    >= 0 (e.g. decoded through :func:`gcrafter.data.codec.depth_lut`), so it is used as it is.
-    """
+                   mask: np.ndarray | None = None) -> np.ndarray:
+    """Mask-aware resampling of depth ``[H, W]`` (0 = invalid) -> float32 ``[out_h, out_w]`` (0 = invalid):
+    :func:`resample_depth_frames` on the CPU. ``mask`` (bool ``[H, W]``) marks valid samples when given;
+    otherwise valid means finite and > 0."""
     if depth.shape != (crop.in_h, crop.in_w):
         raise ValueError(f"resample_depth: depth is {depth.shape}, crop expects {(crop.in_h, crop.in_w)}")
-    if clean and mask is None and depth.dtype == np.float32:
-        z = depth  # [H, W], 0 = invalid
-    else:
-        valid = depth > 0  # NaN compares False
-        if mask is not None:
-            valid &= mask.astype(bool, copy=False)
-        valid &= depth < np.inf
-        z = np.where(valid, depth, np.float32(0.0)).astype(np.float32, copy=False)  # [H, W], 0 = invalid
+    valid = (depth > 0) & (depth < np.inf)  # NaN compares False
+    valid &= True if mask is None else mask.astype(bool, copy=False)
+    z = np.where(valid, depth, np.float32(0.0)).astype(np.float32, copy=False)  # [H, W], 0 = invalid
+    return resample_depth_frames(torch.from_numpy(z)[None], crop, max_rel_spread)[0].numpy()
+
+
+def resample_depth_frames(z: torch.Tensor, crop: CoverCrop, max_rel_spread: float = MAX_REL_SPREAD) -> torch.Tensor:
+    """The mask-aware rule (module docstring) on float32 depth ``z [N, H, W]`` (finite, >= 0, 0 = invalid; any
+    device) -> ``[N, out_h, out_w]``. Where the 2x2 footprint is valid and ``max / min - 1 <= max_rel_spread``,
+    plain bilinear; otherwise only the valid samples within ``max_rel_spread`` of the nearest sample keep their
+    (renormalised) weights, so every output depth lies within ``max_rel_spread`` of its nearest input sample;
+    0 where the nearest sample is invalid."""
     if is_identity(crop):
         return z
-    # min / max of each sample's 2x2 quad (samples i..i+1, j..j+1; the last row / column repeated)
-    lo = cv2.erode(z, _QUAD, anchor=(0, 0), borderType=cv2.BORDER_REPLICATE)  # [H, W]
-    hi = cv2.dilate(z, _QUAD, anchor=(0, 0), borderType=cv2.BORDER_REPLICATE)  # [H, W]
-    hi -= lo  # the quad's spread
-    lo *= np.float32(max_rel_spread)
-    rough = (hi > lo) | ((lo == 0) & (hi > 0))  # [H, W]: a quad with an edge, or valid next to invalid
-    (r0, r1, wy), (c0, c1, wx) = bilinear_taps(crop)
-    tap0, tap1, quad = _flat_taps(crop)
-    top = z.take(r0, axis=0)  # [h, W]
-    rows = top + wy.astype(np.float32)[:, None] * (z.take(r1, axis=0) - top)  # [h, W] bilinear along y
-    flat = rows.reshape(-1)
-    out = flat.take(tap0)  # [h, w]
-    out += wx.astype(np.float32) * (flat.take(tap1) - out)  # [h, w] plain bilinear (0 inside invalid areas)
-    flat_edge = np.flatnonzero(rough.reshape(-1).take(quad))  # [n] (flat: 10x faster than a 2-D nonzero)
-    if flat_edge.size:
-        edge = np.divmod(flat_edge, crop.out_w)  # (rows [n], cols [n])
-        out[edge] = _edge_values(z, edge, (r0, r1, wy), (c0, c1, wx), crop, max_rel_spread)
+    (r0, r1, wy, nr, r0q), (c0, c1, wx, nc, c0q) = _device_taps(crop, z.device)
+    top, bottom = z.index_select(1, r0), z.index_select(1, r0q)  # [N, h, W] each
+    top, bottom = top.reshape(-1, crop.in_w), bottom.reshape(-1, crop.in_w)  # [N h, W]: 2-D column gathers
+    q00, q01, q10, q11 = (x.index_select(1, c).view(-1, crop.out_h, crop.out_w)  # [N, h, w] each
+                          for x, c in ((top, c0), (top, c0q), (bottom, c0), (bottom, c0q)))  # the 2x2 quad
+    lo = torch.minimum(torch.minimum(q00, q01), torch.minimum(q10, q11))  # [N, h, w]
+    spread = torch.maximum(torch.maximum(q00, q01), torch.maximum(q10, q11)) - lo
+    lo *= max_rel_spread
+    rough = (spread > lo) | ((lo == 0) & (spread > 0))  # [N, h, w]: a quad with an edge, or valid next to invalid
+    # plain bilinear (0 inside invalid areas), along y then x; a tap with weight 0 may be the quad's second
+    # row / column instead of the sample itself: it adds an exact 0
+    fy, fx = wy.float()[:, None], wx.float()  # [h, 1], [w]
+    left, right = q00 + fy * (q10 - q00), q01 + fy * (q11 - q01)  # [N, h, w]
+    out = left + fx * (right - left)  # [N, h, w]
+    n, i, j = rough.nonzero(as_tuple=True)  # [E] each: output pixels whose quad is rough
+    if n.numel():
+        zn = z[n, nr[i], nc[j]]  # [E] nearest sample
+        tol = max_rel_spread * zn
+        acc = torch.zeros(n.shape, dtype=torch.float64, device=z.device)
+        wsum = torch.zeros_like(acc)
+        for rr, w_row in ((r0, 1.0 - wy), (r1, wy)):
+            for cc, w_col in ((c0, 1.0 - wx), (c1, wx)):
+                zk = z[n, rr[i], cc[j]]  # [E]
+                w = w_row[i] * w_col[j] * ((zk > 0) & ((zk - zn).abs() <= tol))  # [E] float64
+                acc += w * zk
+                wsum += w
+        # the nearest sample has weight >= 1/4 and passes its own test whenever it is valid
+        out[n, i, j] = torch.where(zn > 0, acc / wsum.clamp_min(1e-12), 0.0).float()
     return out
-
-
-def _edge_values(z: np.ndarray, edge: tuple[np.ndarray, ...], ytaps, xtaps, crop: CoverCrop,
-                 max_rel_spread: float) -> np.ndarray:
-    """Depth at the output pixels ``edge`` (an ``np.nonzero`` tuple) from the samples of the nearest sample's
-    surface: valid and within ``max_rel_spread`` of it, bilinear weights renormalised; 0 where it is invalid."""
-    i, j = edge
-    nr, nc = nearest_indices(crop)
-    zn = z[nr[i], nc[j]]  # [n] nearest sample
-    tol = np.float32(max_rel_spread) * zn
-    acc = np.zeros(i.shape, np.float64)
-    wsum = np.zeros(i.shape, np.float64)
-    for rows, w_row in ((ytaps[0], 1.0 - ytaps[2]), (ytaps[1], ytaps[2])):
-        for cols, w_col in ((xtaps[0], 1.0 - xtaps[2]), (xtaps[1], xtaps[2])):
-            zk = z[rows[i], cols[j]]  # [n]
-            w = w_row[i] * w_col[j] * ((zk > 0) & (np.abs(zk - zn) <= tol))
-            acc += w * zk
-            wsum += w
-    # the nearest sample has weight >= 1/4 and passes its own test whenever it is valid
-    return np.where(zn > 0, acc / np.maximum(wsum, 1e-12), 0.0).astype(np.float32)

@@ -10,9 +10,10 @@ The batch contract shared by every DataModule and every stage (``B`` clips of ``
     optional priors (UNet stages): prior_depth float32 [B, T, H, W], prior_mask bool [B, T, H, W],
                                     prior_nf float32 [B, T, 2]
 
-Workers ship uint8 / bool / float32 (depth stays float32: at 320x640 a float16 step, about 1e-3 relative,
-is as large as the depth change between neighbouring pixels of a slanted surface, so it would bend the
-target normals); :func:`make_targets` turns a batch into float targets.
+Workers ship ``rgb``, ``K`` and depth codes; :func:`gcrafter.data.decode.finish_depth` makes ``depth`` and
+``mask`` (and the priors) on the device. Depth stays float32: at 320x640 a float16 step, about 1e-3
+relative, is as large as the depth change between neighbouring pixels of a slanted surface, so it would
+bend the target normals. :func:`make_targets` turns a batch into float targets.
 """
 
 from __future__ import annotations
@@ -26,6 +27,8 @@ from gcrafter.geometry import (
     points_to_cuboid,
     points_to_decoupled,
 )
+
+from .decode import finish_depth
 
 __all__ = ["REPRESENTATIONS", "make_targets", "pmap_channels", "vae_input"]
 
@@ -56,8 +59,11 @@ def make_targets(
     Returns ``video [B,T,3,H,W]`` in [-1, 1]; ``points [B,T,H,W,3]``; ``mask [B,T,H,W]``;
     ``pmap [B,T,C,H,W]`` (decoupled ``[imap, log z]`` or cuboid ``[x/z, y/z, log z]``, zeros where invalid);
     ``disp [B,T,H,W]``, disparity normalised to [-1, 1] with one range per clip (invalid = -1);
-    ``vae_input [B,T,C+2,H,W]``, the residual encoder's input.
+    ``vae_input [B,T,C+2,H,W]``, the residual encoder's input. A batch still holding ``depth_codes`` is
+    finished first (:func:`~gcrafter.data.decode.finish_depth`, in place).
     """
+    if "depth_codes" in batch:  # straight from a loader, without the DataModule's device hook
+        finish_depth(batch)
     depth = batch["depth"].to(dtype)  # [B, T, H, W]
     mask = batch["mask"].bool() & (depth > 0)
     K = batch["K"].to(dtype)  # [B, T, 4]

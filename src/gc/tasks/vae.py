@@ -158,8 +158,9 @@ class PointMapVAETask(TrainTask):
         for candidate in (batch.get("targets"), batch):
             if isinstance(candidate, dict) and "pmap" in candidate and candidate["pmap"].shape[2] == channels:
                 return candidate
-        if "depth" not in batch:
-            raise KeyError("VAE batch: needs make_targets keys (pmap, points, mask, disp, vae_input) or depth/mask/K")
+        if "depth" not in batch and "depth_codes" not in batch:
+            raise KeyError("VAE batch: needs make_targets keys (pmap, points, mask, disp, vae_input), depth/mask/K "
+                           "or the loader's depth_codes")
         return make_targets(batch, representation=self.representation)
 
     def forward(self, targets: dict, identity: bool = True) -> dict[str, torch.Tensor]:
