@@ -1,6 +1,6 @@
 # @package _global_
 # Tiny randomly initialised real architectures, procedural synthetic shards (built on first use),
-# and a CPU trainer sized to finish in minutes on 2 cores. Nothing is downloaded.
+# and a CPU trainer sized to finish in minutes on a laptop CPU. Nothing is downloaded.
 defaults:
   - override /svd: tiny
   - override /pmap_vae: tiny
