@@ -109,7 +109,9 @@ class BatchBuffer:
     def rows(self, kind: str, b: int, H: int, W: int) -> torch.Tensor:
         """Where clip ``b``'s codes of ``kind`` go: row ``b`` of one ``[B, T, H, W]`` tensor sized by the first
         clip's stored size (one tensor to hand over), or a tensor of its own for a clip stored at another."""
-        shared = self.t.setdefault(kind, torch.empty((self.B, self.T, H, W), dtype=torch.int16))
+        if kind not in self.t:
+            self.t[kind] = torch.empty((self.B, self.T, H, W), dtype=torch.int16)
+        shared = self.t[kind]
         if shared.shape[2:] == (H, W):
             return shared[b]
         self.mixed = True
