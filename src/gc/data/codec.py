@@ -32,6 +32,7 @@ __all__ = [
     "decode_rgb_jpeg",
     "depth_factors",
     "depth_lut",
+    "factor_lut",
     "depth_range",
     "encode_depth",
     "encode_depth_png",
@@ -119,8 +120,12 @@ def depth_factors(dmin: float, dmax: float) -> np.ndarray:
 
 def depth_lut(dmin: float, dmax: float) -> np.ndarray:
     """Code -> depth table ``[65536]`` float32 (``lut[0] = 0``): decoding is ``lut[codes]``."""
-    hi, lo = depth_factors(dmin, dmax)
-    out = np.multiply.outer(hi, lo).reshape(-1)  # [65536]
+    return factor_lut(depth_factors(dmin, dmax))
+
+
+def factor_lut(factors):
+    """:func:`depth_factors` ``[2, 256]`` (numpy or torch, any device) -> the ``[65536]`` table, ``lut[0] = 0``."""
+    out = (factors[0][:, None] * factors[1][None, :]).reshape(-1)  # [65536]
     out[0] = 0.0
     return out
 

@@ -20,16 +20,14 @@ import functools
 import numpy as np
 import torch
 
-from gcrafter.geometry import CoverCrop
+from gcrafter.geometry import CoverCrop, clip_scale
 
+from . import codec
 from .codec import CorruptMember, decode_depth_png, decode_meta, decode_rgb_jpeg, depth_factors, member
 from .resample import crop_intrinsics_np, crop_intrinsics_one, resample_depth_frames, resample_rgb, zoom_crop
 from .tario import known_complete, member_bytes
 
 __all__ = ["BatchBuffer", "clip_start", "decode_into", "decode_window", "finish_depth", "has_priors", "sample_meta"]
-
-MIN_SCALE = 1e-3  # clip_scale's lower clamp
-
 
 @functools.lru_cache(maxsize=1024)
 def _shared_meta(data: bytes) -> dict:
@@ -120,14 +118,12 @@ class BatchBuffer:
     def batch(self) -> dict:
         """``rgb [B, T, 3, h, w]`` uint8 (channels-last view), ``K``, ``key``, ``prior_nf`` with priors, and
         ``depth_codes`` (what :func:`finish_depth` turns into ``depth``, ``mask`` and the prior tensors)."""
-        def codes(kind: str):
-            return list(self.codes[kind]) if self.mixed else self.t[kind]
-
-        raw = {"depth": codes("depth"), "crop": list(self.codes["crop"]), "factors": self.t["factors"]}
+        codes = {k: list(v) if self.mixed else self.t.get(k) for k, v in self.codes.items() if k != "crop"}
+        raw = {"depth": codes["depth"], "crop": list(self.codes["crop"]), "factors": self.t["factors"]}
         out = {"rgb": self.t["rgb"].permute(0, 1, 4, 2, 3), "K": self.t["K"], "key": list(self.keys)}  # [B, T, 3, h, w]
         if self.priors:
             out["prior_nf"] = self.t["prior_nf"]
-            raw.update(prior=codes("prior"), prior_factors=self.t["prior_factors"])
+            raw.update(prior=codes["prior"], prior_factors=self.t["prior_factors"])
         out["depth_codes"] = raw
         return out
 
@@ -148,9 +144,7 @@ def _depths(codes, factors: torch.Tensor, crops: list) -> torch.Tensor:
     and crops -> resampled float32 depth ``[B, T, h, w]``, 0 = invalid."""
     out = []
     for c, f, crop in zip(codes, factors, crops):
-        lut = (f[0][:, None] * f[1][None, :]).reshape(-1)  # [65536] the codec's depth_lut, on the device
-        lut[0] = 0.0
-        z = lut.index_select(0, (c.to(torch.int32) & 0xFFFF).reshape(-1)).view(c.shape)  # [T, H, W] float32
+        z = codec.factor_lut(f).index_select(0, (c.to(torch.int32) & 0xFFFF).reshape(-1)).view(c.shape)  # [T, H, W] float32
         out.append(resample_depth_frames(z, CoverCrop(*crop)))  # [T, h, w]
     return torch.stack(out)
 
@@ -162,12 +156,11 @@ def finish_depth(batch: dict) -> dict:
     raw = batch.pop("depth_codes")
     depth = _depths(raw["depth"], raw["factors"], raw["crop"])  # [B, T, h, w]
     mask = depth > 0  # [B, T, h, w]
-    count = mask.sum(dim=(1, 2, 3))  # [B]
-    scale = torch.where(count > 0, (depth.sum(dim=(1, 2, 3)) / count.clamp_min(1)).clamp_min(MIN_SCALE), 1.0)
-    batch["depth"], batch["mask"] = depth / scale[:, None, None, None], mask
+    scale = clip_scale(depth, mask)[:, None, None, None]  # [B, 1, 1, 1] mean valid z of each clip
+    batch["depth"], batch["mask"] = depth / scale, mask
     if "prior" in raw:
         prior = _depths(raw["prior"], raw["prior_factors"], raw["crop"])  # [B, T, h, w]
-        batch["prior_depth"], batch["prior_mask"] = prior / scale[:, None, None, None], prior > 0
+        batch["prior_depth"], batch["prior_mask"] = prior / scale, prior > 0
     return batch
 
 

@@ -16,7 +16,7 @@ Training, per DataLoader worker (``rank`` and ``world_size`` are captured in the
    image mode fills the buffer with ``frames_per_clip`` frames of each sample (all of a shorter one).
    Only the chosen frames are decoded.
 
-Batches leave the workers as uint8 / bool / float32 tensors (see :mod:`gcrafter.data.targets`).
+Batches leave the workers with uint8 RGB and depth codes (:func:`gcrafter.data.decode.finish_depth`).
 A sample that fails to decode is skipped with a logged warning and counted in :data:`SKIPPED` (one counter
 per process); every batch carries ``data_skipped = (worker id, that worker's count)`` so that the training
 task can log the sum over workers (``train/data_skipped``).
