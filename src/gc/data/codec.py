@@ -32,12 +32,12 @@ __all__ = [
     "decode_rgb_jpeg",
     "depth_factors",
     "depth_lut",
-    "factor_lut",
     "depth_range",
     "encode_depth",
     "encode_depth_png",
     "encode_meta",
     "encode_rgb_jpeg",
+    "factor_lut",
     "member",
     "validate_meta",
 ]

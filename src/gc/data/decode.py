@@ -115,15 +115,17 @@ class BatchBuffer:
         self.mixed = True
         return torch.empty((self.T, H, W), dtype=torch.int16)
 
-    def batch(self) -> dict:
-        """``rgb [B, T, 3, h, w]`` uint8 (channels-last view), ``K``, ``key``, ``prior_nf`` with priors, and
-        ``depth_codes`` (what :func:`finish_depth` turns into ``depth``, ``mask`` and the prior tensors)."""
-        codes = {k: list(v) if self.mixed else self.t.get(k) for k, v in self.codes.items() if k != "crop"}
-        raw = {"depth": codes["depth"], "crop": list(self.codes["crop"]), "factors": self.t["factors"]}
-        out = {"rgb": self.t["rgb"].permute(0, 1, 4, 2, 3), "K": self.t["K"], "key": list(self.keys)}  # [B, T, 3, h, w]
+    def batch(self, n: int | None = None) -> dict:
+        """The first ``n`` clips (default all): ``rgb [n, T, 3, h, w]`` uint8 (channels-last view), ``K``, ``key``,
+        ``prior_nf`` with priors, and ``depth_codes`` (what :func:`finish_depth` turns into ``depth``, ``mask``
+        and the prior tensors)."""
+        n = self.B if n is None else n
+        codes = {k: v[:n] if self.mixed else self.t.get(k, v)[:n] for k, v in self.codes.items() if k != "crop"}
+        raw = {"depth": codes["depth"], "crop": self.codes["crop"][:n], "factors": self.t["factors"][:n]}
+        out = {"rgb": self.t["rgb"][:n].permute(0, 1, 4, 2, 3), "K": self.t["K"][:n], "key": self.keys[:n]}
         if self.priors:
-            out["prior_nf"] = self.t["prior_nf"]
-            raw.update(prior=codes["prior"], prior_factors=self.t["prior_factors"])
+            out["prior_nf"] = self.t["prior_nf"][:n]
+            raw.update(prior=codes["prior"], prior_factors=self.t["prior_factors"][:n])
         out["depth_codes"] = raw
         return out
 

@@ -186,9 +186,7 @@ class _Filler:
             b += 1
         if b == 0:
             return None
-        batch = buf.batch()
-        if b < B:  # the rows decoded
-            batch = {k: {c: r[:b] for c, r in v.items()} if k == "depth_codes" else v[:b] for k, v in batch.items()}
+        batch = buf.batch(b)  # the rows decoded
         worker = get_worker_info()
         # plain ints (no device copy): this worker's id and its running count of skipped samples
         batch["data_skipped"] = (worker.id if worker is not None else -1, SKIPPED.total())
