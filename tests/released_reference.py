@@ -4,13 +4,17 @@ The released package is not installed, so the parity tests run this restatement 
 follows the released operations one by one, quirks included: whole-video tensors everywhere, the CLIP
 ``feature_extractor`` called on tensors, kornia's ``create_meshgrid`` arithmetic, ``torch.quantile`` per frame,
 python-float disparity range, the overlap blend written into ``latents_all``, noise drawn once and rotated, the
-fixed focal built with ``torch.tensor([nfx, nfy])``. Newest release behaviour: prior frames are not rescaled
-(fix #2) and log-depth is resized in depth space (fix #3). One change: the size assertion uses the models' total
-downsampling (64 for the released models) so tiny test models can run at 32x32. It is not part of the package on
-purpose.
+fixed focal built with ``torch.tensor([nfx, nfy])``, an fp16 SVD VAE cast to float32 for encoding and back
+(``force_upcast``), and ``gc.collect()`` + ``torch.cuda.empty_cache()`` after each stage, as in the released
+default path (``track_time=False``; the ``track_time=True`` path prints CUDA-event timings instead). Newest
+release behaviour: prior frames are not rescaled (fix #2) and log-depth is resized in depth space (fix #3). One
+change: the size assertion uses the models' total downsampling (64 for the released models) so tiny test models
+can run at 32x32. It is not part of the package on purpose.
 """
 
 from __future__ import annotations
+
+import gc
 
 import numpy as np
 import torch
@@ -62,6 +66,12 @@ def robust_min_max(tensor, quantile=0.99):
         min_vals.append(torch.quantile(tensor[i], q=1 - quantile, interpolation="nearest").item())
         max_vals.append(torch.quantile(tensor[i], q=quantile, interpolation="nearest").item())
     return min(min_vals), max(max_vals)
+
+
+def _release_memory():
+    """What the released pipelines run between stages when ``track_time`` is False (their default)."""
+    gc.collect()
+    torch.cuda.empty_cache()
 
 
 class ReleasedPipeline:
@@ -231,17 +241,24 @@ class ReleasedPipeline:
                               align_corners=False).log(),
             ], dim=1)
             pred_intrinsic_map = F.interpolate(pred_intrinsic_map, (height, width), mode="bilinear", align_corners=False)
+        _release_memory()
 
         if need_resize:
             video = F.interpolate(video, (height, width), mode="bicubic", align_corners=False, antialias=True).clamp(0, 1)
         video = video.to(device=device, dtype=self.dtype)
         video = video * 2.0 - 1.0
         video_embeddings = self.encode_video(video, chunk_size=decode_chunk_size).unsqueeze(0)
+        needs_upcasting = self.vae.dtype == torch.float16 and self.vae.config.force_upcast
+        if needs_upcasting:
+            self.vae.to(dtype=torch.float32)
         video_latents = self.encode_vae_video(video.to(self.vae.dtype), chunk_size=decode_chunk_size
                                               ).unsqueeze(0).to(video_embeddings.dtype)
         prior_latents = self.encode_point_map(point_map_vae, pred_disparity, pred_valid_mask, pred_point_map,
                                               pred_intrinsic_map, chunk_size=decode_chunk_size
                                               ).unsqueeze(0).to(video_embeddings.dtype)
+        _release_memory()
+        if needs_upcasting:
+            self.vae.to(dtype=torch.float16)
         added_time_ids = self._get_add_time_ids(7, 127, noise_aug_strength, video_embeddings.dtype, batch_size, 1,
                                                 False).to(device)
 
@@ -298,7 +315,10 @@ class ReleasedPipeline:
             idx_start += stride
 
         latents_all = 1 / self.vae.config.scaling_factor * latents_all.squeeze(0).to(torch.float32)
-        return self.decode_point_map(point_map_vae, latents_all, chunk_size=decode_chunk_size,
-                                     force_projection=force_projection, force_fixed_focal=force_fixed_focal,
-                                     use_extract_interp=use_extract_interp, need_resize=need_resize,
-                                     height=original_height, width=original_width)
+        _release_memory()
+        point_map, valid_mask = self.decode_point_map(
+            point_map_vae, latents_all, chunk_size=decode_chunk_size, force_projection=force_projection,
+            force_fixed_focal=force_fixed_focal, use_extract_interp=use_extract_interp, need_resize=need_resize,
+            height=original_height, width=original_width)
+        _release_memory()
+        return point_map, valid_mask
