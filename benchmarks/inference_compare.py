@@ -25,12 +25,13 @@ from pathlib import Path
 
 import torch
 from full_size import full_components
-from stage_probe import MODULE_STAGES, StageProbe, minimum_work
+from stage_probe import STAGES, StageProbe, minimum_work
 
 from gcrafter.cli.infer import DTYPES
 from gcrafter.models.priors import get_prior
 from gcrafter.pipeline import GeometryCrafterPipeline, InferenceOptions, TensorSource, plan_windows
 from gcrafter.pipeline.components import load_components
+from gcrafter.pipeline.stitching import LatentStitcher
 from gcrafter.pipeline.tiny import write_tiny_components
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -71,6 +72,9 @@ class _Runner:
             "encode": [pipe.vae.encoder, pipe.point_map_vae.encoder], "clip": [pipe.clip.image_encoder],
             "unet": [pipe.unet], "decode": [pipe.point_map_vae.decoder],
         }, self.device)
+        self.probe.wrap_method(LatentStitcher, "add", "stitch")  # ours: blend + append, and the hand-out
+        self.probe.wrap_method(LatentStitcher, "pop", "stitch")
+        self.probe.wrap_method(self.ref, "_stitch", "stitch")  # released: blend + append
         self.opts = InferenceOptions(height=args.height, width=args.width, window_size=args.window,
                                      overlap=args.overlap, decode_chunk_size=args.decode_chunk_size,
                                      num_inference_steps=args.steps, progress=False)
@@ -94,7 +98,9 @@ class _Runner:
                                  num_inference_steps=o.num_inference_steps, window_size=o.window_size,
                                  overlap=o.overlap, decode_chunk_size=o.decode_chunk_size, generator=self._gen())
         else:
-            res = self.pipe.infer(TensorSource(frames), prior, opts or self.opts, self._gen())
+            source = TensorSource(frames)
+            self.probe.wrap_iterator(source, "chunks", "io")  # the released pipeline is handed one tensor
+            res = self.pipe.infer(source, prior, opts or self.opts, self._gen())
             pts, mask = res.points, res.mask
         _sync(self.device)
         wall = time.perf_counter() - t0
@@ -162,8 +168,8 @@ def _print_variant(variant: str, res: dict, T: int) -> None:
     print(f"[{variant}] wall: ours {o['wall_s']:.3f} s ({T / o['wall_s']:.2f} frames/s), released "
           f"{r['wall_s']:.3f} s ({T / r['wall_s']:.2f} frames/s), ratio {o['wall_s'] / r['wall_s']:.3f}")
     print(f"{'stage':<8} {'ours s':>9} {'released s':>11}")
-    for st in (*MODULE_STAGES, "other"):
-        print(f"{st:<8} {o['seconds'][st]:>9.3f} {r['seconds'][st]:>11.3f}")
+    for st in (*STAGES, "other"):
+        print(f"{st:<8} {o['seconds'][st]:>9.4f} {r['seconds'][st]:>11.4f}")
     print(f"{'work':<26} {'ours':>8} {'released':>9} {'minimum':>8}")
     for k in WORK_KEYS:
         print(f"{k:<26} {o['work'][k]:>8} {r['work'][k]:>9} {m[k]:>8}")
@@ -187,8 +193,8 @@ def _summary(variant: str, res: dict, T: int) -> dict:
     out = {
         "fps_ours": round(T / o["wall_s"], 4), "fps_released": round(T / r["wall_s"], 4),
         "wall_s_ours": round(o["wall_s"], 4), "wall_s_released": round(r["wall_s"], 4),
-        "stage_s_ours": {k: round(v, 4) for k, v in o["seconds"].items()},
-        "stage_s_released": {k: round(v, 4) for k, v in r["seconds"].items()},
+        "stage_s_ours": {k: round(v, 6) for k, v in o["seconds"].items()},
+        "stage_s_released": {k: round(v, 6) for k, v in r["seconds"].items()},
         "work_ours": o["work"], "work_released": r["work"], "work_minimum": res["minimum"],
         "peak_gib_ours": o["peak_gib"] and round(o["peak_gib"], 3),
         "peak_gib_released": r["peak_gib"] and round(r["peak_gib"], 3),

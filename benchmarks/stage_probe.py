@@ -3,29 +3,33 @@
 Forward hooks on the shared modules time each call (with a CUDA synchronisation at both ends) and count the
 frames it processed, so our pipeline and the released restatement are measured by the very same probes:
 
-| stage    | module(s)                                   | work counted                                   |
+| stage    | what is timed                               | work counted                                   |
 |----------|---------------------------------------------|------------------------------------------------|
+| io       | pulling frames from the frame source        | -                                              |
 | prior    | the prior callable                          | frames through the prior network               |
 | encode   | SVD VAE encoder, point-map residual encoder | SVD-encoder frames (video + disparity), residual-encoder frames |
 | clip     | CLIP vision tower                           | frames embedded                                |
 | unet     | the UNet                                    | frame-passes (batch x frames, every call)      |
+| stitch   | the window blend and append                 | -                                              |
 | decode   | point-map VAE decoder                       | frames decoded                                 |
 
-Everything else a call spends (prior post-processing, resizes, CLIP pre-processing, window stitching, focal
-pooling and point recovery, host copies) is the call's wall time minus these stages.
+``io`` and ``stitch`` wrap a method or an iterator (:meth:`StageProbe.wrap_method`,
+:meth:`StageProbe.wrap_iterator`); the rest are module hooks. Everything else a call spends (prior
+post-processing, resizes, CLIP pre-processing, focal pooling and point recovery, host copies) is the call's wall
+time minus these stages.
 """
 
 from __future__ import annotations
 
 import time
 from collections import defaultdict
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 
 import torch
 
-__all__ = ["MODULE_STAGES", "StageProbe", "minimum_work"]
+__all__ = ["STAGES", "StageProbe", "minimum_work"]
 
-MODULE_STAGES = ("prior", "encode", "clip", "unet", "decode")
+STAGES = ("io", "prior", "encode", "clip", "unet", "stitch", "decode")
 
 
 def _frames(stage: str, module: torch.nn.Module, args: tuple, kwargs: dict) -> int:
@@ -44,6 +48,7 @@ class StageProbe:
         self.work: dict[str, int] = defaultdict(int)
         self._t0: dict[int, float] = {}
         self._handles = []
+        self._patched: list[tuple[object, str, object]] = []  # (owner, name, what its own __dict__ held)
         for stage, mods in modules.items():
             for i, m in enumerate(mods):
                 key = f"{stage}:{i}" if stage == "encode" else stage
@@ -78,6 +83,37 @@ class StageProbe:
             return out
         return timed
 
+    def _timed(self, stage: str, fn: Callable) -> Callable:
+        def timed(*args, **kwargs):
+            self._sync()
+            t0 = time.perf_counter()
+            out = fn(*args, **kwargs)
+            self._sync()
+            self.seconds[stage] += time.perf_counter() - t0
+            return out
+        return timed
+
+    def wrap_method(self, owner: object, name: str, stage: str) -> None:
+        """Time every call of ``owner.name`` (a class's method or one instance's) as ``stage``."""
+        self._patched.append((owner, name, vars(owner).get(name)))
+        setattr(owner, name, self._timed(stage, getattr(owner, name)))
+
+    def wrap_iterator(self, owner: object, name: str, stage: str) -> None:
+        """Time each item that the iterator returned by ``owner.name(...)`` yields, as ``stage``."""
+        make = getattr(owner, name)
+
+        def timed_iter(*args, **kwargs) -> Iterator:
+            it = iter(make(*args, **kwargs))
+            while True:
+                try:
+                    item = self._timed(stage, next)(it)
+                except StopIteration:
+                    return
+                yield item
+
+        self._patched.append((owner, name, vars(owner).get(name)))
+        setattr(owner, name, timed_iter)
+
     def reset(self) -> None:
         self.seconds.clear()
         self.work.clear()
@@ -86,11 +122,17 @@ class StageProbe:
         for h in self._handles:
             h.remove()
         self._handles = []
+        for owner, name, own in reversed(self._patched):
+            if own is None:
+                delattr(owner, name)
+            else:
+                setattr(owner, name, own)
+        self._patched = []
 
     def snapshot(self, wall: float) -> dict:
         """``{"seconds": {stage: s, ..., "other": s}, "work": {...}}`` of the calls since the last reset."""
-        sec = {s: round(self.seconds.get(s, 0.0), 5) for s in MODULE_STAGES}
-        sec["other"] = round(max(wall - sum(sec.values()), 0.0), 5)
+        sec = {s: round(self.seconds.get(s, 0.0), 6) for s in STAGES}
+        sec["other"] = round(max(wall - sum(sec.values()), 0.0), 6)
         work = {
             "prior_frames": self.work.get("prior_frames", 0),
             "svd_encoder_frames": self.work.get("encode:0_frames", 0),

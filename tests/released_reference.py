@@ -208,6 +208,15 @@ class ReleasedPipeline:
         rec_point_maps = torch.cat([xy * z, z], dim=-1)
         return rec_point_maps, rec_valid_masks
 
+    @staticmethod
+    def _stitch(latents_all, latents, overlap, weights):
+        """The released end of each window: the linear-ramp blend over the overlap, then the append."""
+        if latents_all is None:
+            return latents.clone()
+        if overlap > 0:
+            latents_all[:, -overlap:] = latents[:, :overlap] * weights + latents_all[:, -overlap:] * (1 - weights)
+        return torch.cat([latents_all, latents[:, overlap:]], dim=1)
+
     @torch.no_grad()
     def __call__(self, video, point_map_vae, prior_model, height=576, width=1024, num_inference_steps=5,
                  guidance_scale=1.0, window_size=14, noise_aug_strength=0.02, decode_chunk_size=None, generator=None,
@@ -271,6 +280,7 @@ class ReleasedPipeline:
                                                 device, generator)
         latents_all = None
         idx_start = 0
+        weights = None
         if overlap > 0:
             weights = torch.linspace(0, 1, overlap, device=device).view(1, overlap, 1, 1, 1)
         while idx_start < num_frames - overlap:
@@ -306,12 +316,7 @@ class ReleasedPipeline:
                                                       added_time_ids=added_time_ids, return_dict=False)[0]
                         noise_pred = noise_pred_uncond + guidance_scale * (noise_pred - noise_pred_uncond)
                     latents = self.scheduler.step(noise_pred, t, latents).prev_sample
-            if latents_all is None:
-                latents_all = latents.clone()
-            else:
-                if overlap > 0:
-                    latents_all[:, -overlap:] = latents[:, :overlap] * weights + latents_all[:, -overlap:] * (1 - weights)
-                latents_all = torch.cat([latents_all, latents[:, overlap:]], dim=1)
+            latents_all = self._stitch(latents_all, latents, overlap, weights)
             idx_start += stride
 
         latents_all = 1 / self.vae.config.scaling_factor * latents_all.squeeze(0).to(torch.float32)

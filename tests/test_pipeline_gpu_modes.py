@@ -112,6 +112,10 @@ def test_gpu_suite_smoke_runs_end_to_end(tmp_path):
         d = steps[f"inference_{variant}"][variant]
         assert d["work_ours"] == d["work_minimum"]
         assert d["output_max_rel_diff"] < 1e-4
+        for who in ("ours", "released"):  # 12 frames in windows of 8 / overlap 3: two windows are stitched
+            stages = d[f"stage_s_{who}"]
+            assert set(stages) == {"io", "prior", "encode", "clip", "unet", "stitch", "decode", "other"}
+            assert stages["stitch"] > 0
     rows = steps["train_step"]["rows"]
     assert {r["stage"] for r in rows} == {"vae1", "vae2", "unet1", "unet2"}
     assert all(r["status"] == "ok" and r["step_s"] > 0 for r in rows)
