@@ -72,17 +72,6 @@ class StageProbe:
             self.seconds[stage] += time.perf_counter() - self._t0.pop(id(module))
         return hook
 
-    def wrap_prior(self, prior: Callable) -> Callable:
-        def timed(frames: torch.Tensor):
-            self._sync()
-            t0 = time.perf_counter()
-            out = prior(frames)
-            self._sync()
-            self.seconds["prior"] += time.perf_counter() - t0
-            self.work["prior_frames"] += int(frames.shape[0])
-            return out
-        return timed
-
     def _timed(self, stage: str, fn: Callable) -> Callable:
         def timed(*args, **kwargs):
             self._sync()
@@ -93,6 +82,15 @@ class StageProbe:
             return out
         return timed
 
+    def wrap_prior(self, prior: Callable) -> Callable:
+        """``prior`` timed as ``prior``, counting the frames it is given."""
+        timed = self._timed("prior", prior)
+
+        def counted(frames: torch.Tensor):
+            self.work["prior_frames"] += int(frames.shape[0])
+            return timed(frames)
+        return counted
+
     def wrap_method(self, owner: object, name: str, stage: str) -> None:
         """Time every call of ``owner.name`` (a class's method or one instance's) as ``stage``."""
         self._patched.append((owner, name, vars(owner).get(name)))
@@ -102,11 +100,13 @@ class StageProbe:
         """Time each item that the iterator returned by ``owner.name(...)`` yields, as ``stage``."""
         make = getattr(owner, name)
 
+        step = self._timed(stage, next)
+
         def timed_iter(*args, **kwargs) -> Iterator:
             it = iter(make(*args, **kwargs))
             while True:
                 try:
-                    item = self._timed(stage, next)(it)
+                    item = step(it)
                 except StopIteration:
                     return
                 yield item
