@@ -75,6 +75,7 @@ class _Runner:
         self.probe.wrap_method(LatentStitcher, "add", "stitch")  # ours: blend + append, and the hand-out
         self.probe.wrap_method(LatentStitcher, "pop", "stitch")
         self.probe.wrap_method(self.ref, "_stitch", "stitch")  # released: blend + append
+        self.probe.wrap_iterator(TensorSource, "chunks", "io")  # ours; the released pipeline is handed one tensor
         self.opts = InferenceOptions(height=args.height, width=args.width, window_size=args.window,
                                      overlap=args.overlap, decode_chunk_size=args.decode_chunk_size,
                                      num_inference_steps=args.steps, progress=False)
@@ -98,9 +99,7 @@ class _Runner:
                                  num_inference_steps=o.num_inference_steps, window_size=o.window_size,
                                  overlap=o.overlap, decode_chunk_size=o.decode_chunk_size, generator=self._gen())
         else:
-            source = TensorSource(frames)
-            self.probe.wrap_iterator(source, "chunks", "io")  # the released pipeline is handed one tensor
-            res = self.pipe.infer(source, prior, opts or self.opts, self._gen())
+            res = self.pipe.infer(TensorSource(frames), prior, opts or self.opts, self._gen())
             pts, mask = res.points, res.mask
         _sync(self.device)
         wall = time.perf_counter() - t0

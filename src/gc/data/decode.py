@@ -23,16 +23,16 @@ import torch
 from gcrafter.geometry import CoverCrop, clip_scale
 
 from . import codec
-from .codec import CorruptMember, decode_depth_png, decode_meta, decode_rgb_jpeg, depth_factors, member
 from .resample import crop_intrinsics_np, crop_intrinsics_one, resample_depth_frames, resample_rgb, zoom_crop
 from .tario import known_complete, member_bytes
 
 __all__ = ["BatchBuffer", "clip_start", "decode_into", "decode_window", "finish_depth", "has_priors", "sample_meta"]
 
+
 @functools.lru_cache(maxsize=1024)
 def _shared_meta(data: bytes) -> dict:
     """``meta.json`` bytes -> parsed, validated meta, memoised: a resampled shard's clips are seen many times."""
-    return decode_meta(data)
+    return codec.decode_meta(data)
 
 
 def sample_meta(sample: dict) -> dict:
@@ -41,12 +41,12 @@ def sample_meta(sample: dict) -> dict:
     meta = sample.get("_meta")
     if meta is None:
         if "meta.json" not in sample:
-            raise CorruptMember(f"{sample.get('__key__')}: no meta.json member")
+            raise codec.CorruptMember(f"{sample.get('__key__')}: no meta.json member")
         data = member_bytes(sample["meta.json"])
         try:
             meta = _shared_meta(data)
-        except CorruptMember:  # parse again to name the sample in the error (errors are not memoised)
-            decode_meta(data, f"{sample.get('__url__', '?')}:{sample.get('__key__')}/meta.json")
+        except codec.CorruptMember:  # parse again to name the sample in the error (errors are not memoised)
+            codec.decode_meta(data, f"{sample.get('__url__', '?')}:{sample.get('__key__')}/meta.json")
             raise
         sample["_meta"] = meta
     return meta
@@ -58,12 +58,12 @@ def clip_start(sample: dict) -> int:
     try:
         return int(key.rsplit("/", 1)[1])
     except (IndexError, ValueError) as exc:
-        raise CorruptMember(f"__key__ {key!r} is not '<sequence>/<start:06d>'") from exc
+        raise codec.CorruptMember(f"__key__ {key!r} is not '<sequence>/<start:06d>'") from exc
 
 
 def has_priors(sample: dict, positions: list[int]) -> bool:
     """True when ``meta.prior`` and every ``NNN.prior.png`` of ``positions`` are present."""
-    return "prior" in sample_meta(sample) and all(member(p, "prior.png") in sample for p in positions)
+    return "prior" in sample_meta(sample) and all(codec.member(p, "prior.png") in sample for p in positions)
 
 
 def _member(sample: dict, name: str) -> tuple[bytes, bool]:
@@ -71,7 +71,7 @@ def _member(sample: dict, name: str) -> tuple[bytes, bool]:
     try:
         value = sample[name]
     except KeyError:
-        raise CorruptMember(f"{sample.get('__key__')}: member {name!r} missing") from None
+        raise codec.CorruptMember(f"{sample.get('__key__')}: member {name!r} missing") from None
     return member_bytes(value), known_complete(value)
 
 
@@ -98,7 +98,8 @@ class BatchBuffer:
         self.B, self.T = B, T
         self.t = {k: torch.empty(shape, dtype=dtype) for k, (shape, dtype) in specs.items()}
         self.np = {k: v.numpy() for k, v in self.t.items()}
-        self.codes: dict[str, list] = {k: [None] * B for k in ("depth", "prior", "crop")}  # per clip
+        self.codes: dict[str, list] = {k: [None] * B for k in ("depth", "prior")}  # per clip: [T, H, W] int16
+        self.crops: list[tuple | None] = [None] * B  # per clip: CoverCrop fields
         self.keys: list[str] = [""] * B
         self.size = (h, w)
         self.priors = priors
@@ -120,12 +121,12 @@ class BatchBuffer:
         ``prior_nf`` with priors, and ``depth_codes`` (what :func:`finish_depth` turns into ``depth``, ``mask``
         and the prior tensors)."""
         n = self.B if n is None else n
-        codes = {k: v[:n] if self.mixed else self.t.get(k, v)[:n] for k, v in self.codes.items() if k != "crop"}
-        raw = {"depth": codes["depth"], "crop": self.codes["crop"][:n], "factors": self.t["factors"][:n]}
+        codes = self.codes if self.mixed else self.t  # the clips' own tensors when their stored sizes differ
+        raw = {"depth": codes["depth"][:n], "crop": self.crops[:n], "factors": self.t["factors"][:n]}
         out = {"rgb": self.t["rgb"][:n].permute(0, 1, 4, 2, 3), "K": self.t["K"][:n], "key": self.keys[:n]}
         if self.priors:
             out["prior_nf"] = self.t["prior_nf"][:n]
-            raw.update(prior=codes["prior"], prior_factors=self.t["prior_factors"][:n])
+            raw.update(prior=codes["prior"][:n], prior_factors=self.t["prior_factors"][:n])
         out["depth_codes"] = raw
         return out
 
@@ -134,9 +135,9 @@ def _frame_codes(sample: dict, kind: str, positions: list[int], out: torch.Tenso
     """uint16 codes of ``NNN.<kind>`` of ``positions`` into ``out [T, H, W]`` (int16 holding the bits)."""
     view = out.numpy().view(np.uint16)  # [T, H, W]
     for t, p in enumerate(positions):
-        codes = decode_depth_png(*_member(sample, member(p, kind)))
+        codes = codec.decode_depth_png(*_member(sample, codec.member(p, kind)))
         if codes.shape != view.shape[1:]:
-            raise CorruptMember(f"{sample.get('__key__')}: frame {p} {kind} is {codes.shape}, meta says {view.shape[1:]}")
+            raise codec.CorruptMember(f"{sample.get('__key__')}: frame {p} {kind} is {codes.shape}, meta says {view.shape[1:]}")
         view[t] = codes
     return out
 
@@ -180,13 +181,13 @@ def decode_into(sample: dict, positions: list[int], buf: BatchBuffer, b: int, zo
         raise ValueError(f"{sample.get('__key__')}: positions {positions} do not fit T={buf.T} / {n} frames")
     rgb = buf.np["rgb"][b]  # [T, h, w, 3]
     for t, p in enumerate(positions):
-        img = decode_rgb_jpeg(*_member(sample, member(p, "rgb.jpg")))
+        img = codec.decode_rgb_jpeg(*_member(sample, codec.member(p, "rgb.jpg")))
         if img.shape[:2] != (H, W):
-            raise CorruptMember(f"{sample.get('__key__')}: frame {p} RGB is {img.shape[:2]}, meta says {(H, W)}")
+            raise codec.CorruptMember(f"{sample.get('__key__')}: frame {p} RGB is {img.shape[:2]}, meta says {(H, W)}")
         rgb[t] = resample_rgb(img, crop)
     buf.codes["depth"][b] = _frame_codes(sample, "depth.png", positions, buf.rows("depth", b, H, W))
-    buf.np["factors"][b] = depth_factors(*meta["depth_range"])
-    buf.codes["crop"][b] = dataclasses.astuple(crop)
+    buf.np["factors"][b] = codec.depth_factors(*meta["depth_range"])
+    buf.crops[b] = dataclasses.astuple(crop)
     if len(positions) == 1:  # image mode: 4 numbers, cheaper as floats than through numpy
         buf.np["K"][b, 0] = crop_intrinsics_one(meta["K"][positions[0]], crop)
     else:
@@ -194,7 +195,7 @@ def decode_into(sample: dict, positions: list[int], buf: BatchBuffer, b: int, zo
     if buf.priors:
         prior = meta["prior"]
         buf.codes["prior"][b] = _frame_codes(sample, "prior.png", positions, buf.rows("prior", b, H, W))
-        buf.np["prior_factors"][b] = depth_factors(*prior["depth_range"])
+        buf.np["prior_factors"][b] = codec.depth_factors(*prior["depth_range"])
         buf.np["prior_nf"][b] = _zoom_nf(np.asarray([prior["nf"][p] for p in positions], np.float64), crop)
     buf.keys[b] = f"{meta['dataset']}/{meta['sequence']}/{clip_start(sample) + positions[0]:06d}"
 

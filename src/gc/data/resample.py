@@ -167,7 +167,8 @@ def resample_depth(depth: np.ndarray, crop: CoverCrop, max_rel_spread: float = M
     if depth.shape != (crop.in_h, crop.in_w):
         raise ValueError(f"resample_depth: depth is {depth.shape}, crop expects {(crop.in_h, crop.in_w)}")
     valid = (depth > 0) & (depth < np.inf)  # NaN compares False
-    valid &= True if mask is None else mask.astype(bool, copy=False)
+    if mask is not None:
+        valid &= mask.astype(bool, copy=False)
     z = np.where(valid, depth, np.float32(0.0)).astype(np.float32, copy=False)  # [H, W], 0 = invalid
     return resample_depth_frames(torch.from_numpy(z)[None], crop, max_rel_spread)[0].numpy()
 
