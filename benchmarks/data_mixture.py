@@ -87,7 +87,17 @@ def realised(root: Path, mode: str, frames: int, seed: int) -> dict[str, float]:
 
 
 def run(frames: int, seed: int) -> dict:
-    logging.getLogger("gcrafter").setLevel(logging.ERROR)
+    """The shares table and its headline figures; the package's logging is quiet meanwhile, then restored."""
+    log = logging.getLogger("gcrafter")
+    level = log.level
+    log.setLevel(logging.ERROR)
+    try:
+        return _shares(frames, seed)
+    finally:
+        log.setLevel(level)
+
+
+def _shares(frames: int, seed: int) -> dict:
     worst = 0.0
     print(f"{'mode':<6} {'dataset':<12} {'weight share':>13} {'realised':>9} {'rel error':>10}")
     with tempfile.TemporaryDirectory() as tmp:
