@@ -5,7 +5,7 @@ SVD-xt VAE, the CLIP ViT-H/14 vision tower of SVD-xt's ``image_encoder/`` and th
 (``conf/pmap_vae/released.yaml``, 98.2 M parameters). Construction under ``torch.device(device)`` initialises the
 weights on the device (seconds on a GPU instead of a minute of CPU initialisation); ``.to(device)`` then moves
 the few blend factors diffusers makes with the legacy ``torch.Tensor`` constructor, which ignores the device
-context. ``device="meta"`` builds them without memory, for ``inference_memory.py``.
+context. ``device="meta"`` builds them without memory, for ``inference_cost.py``.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Peak GPU memory of one training step of each stage at full size and its per-device batch, without a GPU.
+"""Peak GPU memory and FLOPs of one training step of each stage at full size and its per-device batch, without a GPU.
 
     python benchmarks/train_memory.py [--stages vae1,vae2,unet1,unet2] [--checkpointing both]
                                       [--height 320 --width 640] [--variant diff]
@@ -18,8 +18,9 @@ forward and loss, backward, AdamW. The figure is what ``torch.cuda.max_memory_al
   the bf16 weight casts, float32 master weights, gradients and AdamW moments are added by their sizes. That row
   is an emulation, close but not exact; ``gpu_suite.sh`` measures the real figure.
 
-Stage 2 of the UNet trains only ``temporal_parameters`` (``UNetStage2Task.freeze_for_stage``). The last line is
-one JSON object.
+``tflop_per_step``: PyTorch's ``FlopCounterMode`` over one more step (forward, backward, and the recomputation of
+checkpointed layers; 2 FLOPs per multiply-add), counted apart from the memory. Stage 2 of the UNet trains only
+``temporal_parameters`` (``UNetStage2Task.freeze_for_stage``). The last line is one JSON object.
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ from pathlib import Path
 import torch
 import torch.nn.functional as F
 from diffusers.utils import logging as diffusers_logging
+from torch.utils.flop_counter import FlopCounterMode
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from live_bytes import LiveBytes, fused_attention, tensor_bytes  # noqa: E402
@@ -77,16 +79,24 @@ def emulated_autocast(fp32_ops: tuple[str, ...] = _FP32):
             setattr(F, name, fn)
 
 
-def _steps(task, step_fn, params, steps: int = 2) -> int:
-    """Peak bytes allocated over ``steps`` training steps (weights made before are not in it)."""
+def _steps(task, step_fn, params, steps: int = 2) -> tuple[int, float]:
+    """``(peak bytes allocated over steps training steps, FLOPs of one more step)``; weights made before are not in
+    the peak. The FLOPs are forward, backward and any recomputation of checkpointed layers; they are counted
+    apart, since the FLOP counter's module hooks keep tensors alive that checkpointing would free."""
     opt = torch.optim.AdamW(params, lr=1e-5)
+
+    def step():
+        loss = step_fn()
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+
     with fused_attention(), LiveBytes() as m:
         for _ in range(steps):
-            loss = step_fn()
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-    return m.peak
+            step()
+    with fused_attention(), FlopCounterMode(display=False) as f:
+        step()
+    return m.peak, f.get_total_flops()
 
 
 def _meta_task(stage: str, ckpt: bool, args, workdir: Path):
@@ -104,8 +114,9 @@ def vae_rows(stage: str, ckpt: bool, args, workdir: Path) -> list[dict]:
     T, B = (TINY_FRAMES if args.tiny else STAGES)[stage]
     batch = {k: v.to("meta") if torch.is_tensor(v) else v for k, v in _batch(B, T, args.height, args.width).items()}
     weights = tensor_bytes(task.parameters())
-    peak = _steps(task, lambda: _loss(task, stage, batch), task.trainable_parameters())
-    return [{"precision": "fp32", "weights_gib": weights / GIB, "peak_gib": (weights + peak) / GIB}]
+    peak, flops = _steps(task, lambda: _loss(task, stage, batch), task.trainable_parameters())
+    return [{"precision": "fp32", "weights_gib": weights / GIB, "peak_gib": (weights + peak) / GIB,
+             "tflop_per_step": flops / 1e12}]
 
 
 def unet_rows(stage: str, ckpt: bool, args, workdir: Path) -> list[dict]:
@@ -123,12 +134,12 @@ def unet_rows(stage: str, ckpt: bool, args, workdir: Path) -> list[dict]:
         task.unet.to(dtype)
         mixed = dtype != torch.float32
         with emulated_autocast() if mixed else contextlib.nullcontext():
-            peak = _steps(task, lambda task=task, inputs=inputs: task.loss(inputs, "train")[0], params)
+            peak, flops = _steps(task, lambda task=task, inputs=inputs: task.loss(inputs, "train")[0], params)
         weights = others + 4 * all_unet  # frozen encoders, and the UNet's float32 (master) weights
         if mixed:  # + the bf16 weight casts; gradients (2 -> 4 bytes) and AdamW moments (4 -> 8 bytes) in float32
             peak += 2 * all_unet + 2 * n_train + 4 * n_train
         rows.append({"precision": precision, "weights_gib": weights / GIB, "peak_gib": (weights + peak) / GIB,
-                     "trainable_m": n_train / 1e6})
+                     "trainable_m": n_train / 1e6, "tflop_per_step": flops / 1e12})
     return rows
 
 
@@ -163,11 +174,12 @@ def main() -> None:
                     rows.append(r)
                     print("row " + json.dumps(r), flush=True)
     print(f"\nTraining step memory, {'tiny' if args.tiny else 'full-size'} models, {args.height}x{args.width}, "
-          f"per-device batch (GiB; exact tensor bytes on the meta device)")
-    print(f"{'stage':<6} {'T':>4} {'B':>3} {'ckpt':>5} {'trains in':>10} {'counted in':>10} {'weights':>8} {'peak':>8}")
+          f"per-device batch (GiB: exact tensor bytes on the meta device; TFLOP per step: PyTorch's FLOP counter)")
+    print(f"{'stage':<6} {'T':>4} {'B':>3} {'ckpt':>5} {'trains in':>10} {'counted in':>10} {'weights':>8} {'peak':>8} "
+          f"{'TFLOP':>8}")
     for r in rows:
         print(f"{r['stage']:<6} {r['frames']:>4} {r['batch']:>3} {str(r['checkpointing']):>5} {r['trains_in']:>10} "
-              f"{r['precision']:>10} {r['weights_gib']:>8.2f} {r['peak_gib']:>8.2f}")
+              f"{r['precision']:>10} {r['weights_gib']:>8.2f} {r['peak_gib']:>8.2f} {r['tflop_per_step']:>8.2f}")
     print(json.dumps({"tiny": args.tiny, "resolution": [args.height, args.width], "variant": args.variant,
                       "rows": rows, "seconds": round(time.perf_counter() - t0, 1)}))
 

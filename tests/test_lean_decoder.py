@@ -68,7 +68,7 @@ def test_lean_decoder_lowers_the_released_decoders_peak():
             vae.decode(z, num_frames=8)
         peaks.append(m.peak)
     lean_decoder(vae.decoder, False)
-    assert peaks[1] <= 0.8 * peaks[0]  # 18.0 -> 13.5 GiB at 576x1024 (benchmarks/inference_memory.py)
+    assert peaks[1] <= 0.8 * peaks[0]  # 18.0 -> 13.5 GiB at 576x1024 (benchmarks/inference_cost.py)
 
 
 def test_meta_counts_match_a_real_cpu_run():

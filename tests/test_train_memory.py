@@ -31,6 +31,11 @@ def test_memory_rows_of_a_vae_and_a_unet_stage():
         assert 0 < key["unet2", ck, "fp32"]["trainable_m"] < 2  # temporal layers of the tiny UNet only
     for r in rows:
         assert r["peak_gib"] > r["weights_gib"] > 0
+    # FLOPs per step: checkpointing recomputes forwards (more FLOPs for less memory); precision changes no FLOP
+    assert key["vae2", True, "fp32"]["tflop_per_step"] > key["vae2", False, "fp32"]["tflop_per_step"] > 0
+    for ck in (False, True):
+        assert key["unet2", ck, "bf16-mixed"]["tflop_per_step"] == key["unet2", ck, "fp32"]["tflop_per_step"] > 0
+    assert key["unet2", True, "fp32"]["tflop_per_step"] > key["unet2", False, "fp32"]["tflop_per_step"]
 
 
 def test_emulated_autocast_holds_what_autocast_holds():

@@ -23,7 +23,7 @@ the decoded depth waits in a temporary memory map until the focal is known.
 Precision and speed (GPU): the UNet, CLIP and the SVD VAE encoder run in ``dtype`` (fp16 by default on CUDA, as
 released); the point-map VAE always runs in float32 (as released). Attention goes through PyTorch's
 ``scaled_dot_product_attention`` (flash / memory-efficient kernels on CUDA). :meth:`GeometryCrafterPipeline.compile`
-compiles the UNet and the point-map decoder. ``InferenceOptions(lean=True)`` keeps every network on the GPU only
+compiles the UNet, the point-map decoder and the VAE encoders. ``InferenceOptions(lean=True)`` keeps every network on the GPU only
 while it runs, chunks the UNet's feed-forward layers and runs the point-map decoder's frame-local blocks frame by
 frame (:mod:`.acceleration`; ``docs/inference.md`` states its peak memory).
 """
@@ -178,14 +178,16 @@ class GeometryCrafterPipeline:
         return cls(load_components(model_dir, svd_dir, variant), dev, dt)
 
     def compile(self, **kwargs) -> GeometryCrafterPipeline:
-        """``torch.compile`` the UNet's and the point-map decoder's forward (``kwargs`` go to ``torch.compile``).
+        """``torch.compile`` the forward of the UNet, the point-map decoder and the two VAE encoders (the SVD one
+        and the point-map residual one; in ``determ`` the encoders carry more FLOPs than the UNet). ``kwargs`` go
+        to ``torch.compile``.
 
         Compilation happens on the first call with each new input shape (a shorter last window or decode chunk
         compiles once more); the benchmark reports that warm-up separately.
         """
         if not self.compiled:
-            self.unet.forward = torch.compile(self.unet.forward, **kwargs)
-            self.point_map_vae.decoder.forward = torch.compile(self.point_map_vae.decoder.forward, **kwargs)
+            for net in (self.unet, self.point_map_vae.decoder, self.point_map_vae.encoder, self.vae.encoder):
+                net.forward = torch.compile(net.forward, **kwargs)
             self.compiled = True
         return self
 
