@@ -115,7 +115,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "(auto: memory up to 4 GiB, else recompute)")
     f.add_argument("--tmp-dir", help="folder for temporary memory maps (default: system temp)")
     s = p.add_argument_group("speed (GPU)")
-    s.add_argument("--compile", action="store_true", help="torch.compile the UNet, the point-map decoder and the VAE encoders")
+    s.add_argument("--compile", action="store_true",
+                   help="torch.compile the UNet, the point-map decoder and the VAE encoders")
     s.add_argument("--lean", action="store_true",
                    help="memory-lean mode: networks on the GPU only while they run, intermediates on the CPU")
     o = p.add_argument_group("outputs")

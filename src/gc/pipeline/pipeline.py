@@ -23,9 +23,9 @@ the decoded depth waits in a temporary memory map until the focal is known.
 Precision and speed (GPU): the UNet, CLIP and the SVD VAE encoder run in ``dtype`` (fp16 by default on CUDA, as
 released); the point-map VAE always runs in float32 (as released). Attention goes through PyTorch's
 ``scaled_dot_product_attention`` (flash / memory-efficient kernels on CUDA). :meth:`GeometryCrafterPipeline.compile`
-compiles the UNet, the point-map decoder and the VAE encoders. ``InferenceOptions(lean=True)`` keeps every network on the GPU only
-while it runs, chunks the UNet's feed-forward layers and runs the point-map decoder's frame-local blocks frame by
-frame (:mod:`.acceleration`; ``docs/inference.md`` states its peak memory).
+compiles the UNet, the point-map decoder and the VAE encoders. ``InferenceOptions(lean=True)`` keeps every network
+on the GPU only while it runs, chunks the UNet's feed-forward layers and runs the point-map decoder's frame-local
+blocks frame by frame (:mod:`.acceleration`; ``docs/inference.md`` states its peak memory).
 """
 
 from __future__ import annotations
