@@ -108,13 +108,17 @@ def mode_table(pipe: GeometryCrafterPipeline, args, lean: bool) -> dict:
     return {"peak_gib": out[peak_stage]["total"], "peak_stage": peak_stage, "stages": out}
 
 
-def unet_parts(p: GeometryCrafterPipeline, x: torch.Tensor, emb: torch.Tensor, ids: torch.Tensor) -> dict:
-    """Shares of one UNet pass's FLOPs: self-attention (``attn1``), cross-attention to the one CLIP token per frame
-    (``attn2``), feed-forward (``ff``), and the rest (convolutions of the ResNet blocks, projections)."""
-    t = torch.ones(1, device=x.device)
+def _flop_counts(fn, *inputs: torch.Tensor) -> dict[str, int]:
+    """FLOPs of ``fn(*inputs)`` per module path (``"Global"``: all of them)."""
     with torch.no_grad(), fused_attention(), FlopCounterMode(display=False, depth=None) as f:
-        p.denoiser.model_output(x, t, emb, ids)
-    counts = {k: sum(v.values()) for k, v in f.get_flop_counts().items()}
+        fn(*inputs)
+    return {k: sum(v.values()) for k, v in f.get_flop_counts().items()}
+
+
+def unet_parts(counts: dict[str, int]) -> dict:
+    """Shares of one UNet pass's FLOPs (``counts`` from :func:`_flop_counts`): self-attention (``attn1``),
+    cross-attention to the one CLIP token per frame (``attn2``), feed-forward (``ff``), and the rest (convolutions
+    of the ResNet blocks, projections)."""
     total = counts["Global"]
     parts = {name: sum(v for k, v in counts.items() if k.endswith(suffix))
              for name, suffix in (("self_attention", ".attn1"), ("cross_attention", ".attn2"), ("feed_forward", ".ff"))}
@@ -130,12 +134,12 @@ def flop_table(pipe: GeometryCrafterPipeline, diff_pipe: GeometryCrafterPipeline
     video = torch.empty(C, 3, h, w, device=dev, dtype=dt)
     residual, disparity = torch.empty(C, 4, h, w, device=dev), torch.empty(C, h, w, device=dev)
     per_frame = {
-        "clip": _measure(pipe.clip, video)[2] / C,
-        "svd_encoder_video": _measure(lambda v: encode_video_latents(pipe.vae, v), video)[2] / C,
-        "prior_encoders": _measure(lambda r, d: encode_point_map(pipe.point_map_vae, pipe.vae, r, d),
-                                   residual, disparity)[2] / C,  # the SVD encoder on the disparity + residual encoder
-        "decoder": _measure(lambda z: pipe.point_map_vae.decode(z, num_frames=C),
-                            torch.empty(C, 4, lh, lw, device=dev))[2] / C,
+        "clip": _flop_counts(pipe.clip, video)["Global"] / C,
+        "svd_encoder_video": _flop_counts(lambda v: encode_video_latents(pipe.vae, v), video)["Global"] / C,
+        "prior_encoders": _flop_counts(lambda r, d: encode_point_map(pipe.point_map_vae, pipe.vae, r, d),
+                                       residual, disparity)["Global"] / C,  # SVD encoder on the disparity + residual
+        "decoder": _flop_counts(lambda z: pipe.point_map_vae.decode(z, num_frames=C),
+                                torch.empty(C, 4, lh, lw, device=dev))["Global"] / C,
     }
     ids = added_time_ids(1, pipe.unet, (7.0, 127.0, 0.0), dtype=dt, device=dev)  # [1, 3]
     t = torch.ones(1, device=dev)
@@ -147,9 +151,9 @@ def flop_table(pipe: GeometryCrafterPipeline, diff_pipe: GeometryCrafterPipeline
         for n in sorted({e - s for s, e in plan.spans}, reverse=True):
             x = torch.empty(1, n, cin, lh, lw, device=dev, dtype=dt)  # [1, n, 8 | 12, h', w']
             emb = torch.empty(1, n, D, device=dev, dtype=dt)  # [1, n, D]
-            per_len[n] = _measure(lambda a, b, p=p: p.denoiser.model_output(a, t, b, ids), x, emb)[2]
-            if parts is None:  # the longest window of determ
-                parts = unet_parts(p, x, emb, ids)
+            counts = _flop_counts(lambda a, b, p=p: p.denoiser.model_output(a, t, b, ids), x, emb)
+            per_len[n] = counts["Global"]
+            parts = parts or unet_parts(counts)  # the longest window of determ
         passes = 1 if variant == "determ" else args.steps
         unet[variant] = passes * sum(per_len[e - s] for s, e in plan.spans)
     T = args.frames
