@@ -180,3 +180,15 @@ def test_trajectory_errors_invariant_to_similarity():
     noisy = gt.copy()
     noisy[5, :3, 3] += 0.1
     assert trajectory_errors(noisy, gt)["ate"] > 0.01
+
+
+def test_trajectory_errors_pure_rotation_counts_spurious_translation():
+    # a camera that only turns: the centres fix no sim3 scale, which must not shrink the estimate onto a point
+    T = 10
+    gt = np.tile(np.eye(4), (T, 1, 1))
+    gt[:, :3, :3] = roma.rotvec_to_rotmat(torch.tensor([[0.0, 0.05 * k, 0.0] for k in range(T)], dtype=torch.float64)).numpy()
+    est = gt.copy()
+    est[:, :3, 3] = np.random.default_rng(0).normal(size=(T, 3)) * 0.2
+    err = trajectory_errors(est, gt)
+    assert err["scale"] == 1.0 and err["ate"] > 0.1 and err["rte"] > 0.1, err
+    assert trajectory_errors(gt, gt)["ate"] == 0.0

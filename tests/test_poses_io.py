@@ -172,3 +172,16 @@ def test_load_tracks_layouts(tmp_path):
     np.savez(tmp_path / "bad.npz", points=xy)
     with pytest.raises(ValueError, match="expected key 'tracks'"):
         load_tracks(tmp_path / "bad.npz", T)
+
+
+def test_unreadable_tracks_and_mask_files_name_the_file(tmp_path):
+    np.save(tmp_path / "tracks.npy", np.zeros((5, 7, 2), np.float32))  # a bare array, not an npz with 'tracks'
+    with pytest.raises(ValueError, match=r"tracks\.npy: a single array; expected an \.npz with key 'tracks'"):
+        load_tracks(tmp_path / "tracks.npy", 7)
+    (tmp_path / "junk.npz").write_bytes(b"PK\x03\x04 truncated")
+    for load, what in ((lambda p: load_tracks(p, 7), "tracks"), (load_masks, "dynamic masks")):
+        with pytest.raises(ValueError, match=rf"junk\.npz: not a readable \.npy/\.npz file of {what}"):
+            load(tmp_path / "junk.npz")
+    np.savez(tmp_path / "obj.npz", tracks=np.array([None, 1], dtype=object))
+    with pytest.raises(ValueError, match=r"obj\.npz: not a readable"):
+        load_tracks(tmp_path / "obj.npz", 7)

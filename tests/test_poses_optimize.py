@@ -93,3 +93,26 @@ def test_longer_clips_all_trajectories(trajectory):
     c = render_clip(trajectory, 40, moving_object=True, seed=4)
     _, (rot, trans) = _solve(c, c.point_map, _tracks(c, include_dynamic=True, per_window=150), dynamic=c.dynamic)
     assert rot < 0.1 and trans < 0.01, (rot, trans)
+
+
+def test_all_invalid_frames_are_named_and_the_world_is_the_first_observed_camera(caplog):
+    c = clip("forward", FRAMES)
+    mask = c.mask.copy()
+    mask[:2] = False  # two all-invalid leading frames (say a fade-in)
+    cfg = ReconstructConfig(pose=PoseConfig(optimize_depth_scale=True))
+    with caplog.at_level("WARNING", logger="gcrafter.poses"):
+        est = estimate_cameras(c.point_map, mask, tracks=_tracks(c), K=c.K, cfg=cfg, progress=False)
+    assert "frames 0-1: no tracked point with valid depth; the world is camera 2" in caplog.text, caplog.text
+    c2w = est.result.c2w.numpy()
+    assert np.array_equal(c2w[:3], np.tile(np.eye(4), (3, 1, 1))) and est.result.depth_scale[2] == 1.0
+    rot, trans = pose_errors(c2w[2:], np.linalg.inv(c.c2w[2]) @ c.c2w[2:])
+    assert rot < 0.05 and trans < 0.005, (rot, trans)
+    # frame 3 is the only link between the first window and the rest: without it, frames 3-15 float
+    mask = c.mask.copy()
+    mask[3] = False
+    tracks = gt_tracks(c, make_windows(FRAMES, 4, 1), 40, include_dynamic=False, seed=1)
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="gcrafter.poses"):
+        est = estimate_cameras(c.point_map, mask, tracks=tracks, K=c.K, cfg=ReconstructConfig(window=4, overlap=1), progress=False)
+    assert "frames 3-15: no track with valid depth links them to camera 0" in caplog.text, caplog.text
+    assert est.stats["unlinked_frames"] == 13 and est.stats["unobserved_frames"] == 1

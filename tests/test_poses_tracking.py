@@ -100,3 +100,15 @@ def test_builtin_tracker_sub_degree_on_longer_clips(trajectory):
     est = estimate_cameras(c.point_map, c.mask, c.frames, c.dynamic, progress=False)  # intrinsics fitted
     err = trajectory_errors(est.result.c2w.numpy(), c.c2w)
     assert err["are_max_deg"] < 1.0 and err["rre_deg"] < 0.1 and err["ate_rel"] < 0.05, err
+
+
+def test_per_frame_intrinsics_on_an_all_invalid_frame_names_the_flag():
+    from gcrafter.poses.reconstruct import resolve_intrinsics
+
+    c = clip("orbit", 16)
+    mask = c.mask.copy()
+    mask[4] = False
+    K, src = resolve_intrinsics(c.point_map, mask, None, "shared", False)  # one fit for the clip still works
+    assert src == "shared fit" and np.allclose(K[4], c.K, rtol=1e-4)
+    with pytest.raises(ValueError, match=r"--intrinsics per-frame: .*frame 4 .*use --intrinsics shared or give --K"):
+        resolve_intrinsics(c.point_map, mask, None, "per-frame", False)

@@ -6,6 +6,7 @@ Every error names the file or key and what was expected, in one line.
 from __future__ import annotations
 
 import logging
+import zipfile
 from pathlib import Path
 
 import cv2
@@ -27,6 +28,17 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
+
+
+def _read_arrays(path: Path, what: str) -> np.ndarray | dict[str, np.ndarray]:
+    """The array of an ``.npy`` or the ``{key: array}`` of an ``.npz`` at ``path``; an unreadable file (not
+    numpy, truncated, object arrays) raises ``ValueError`` naming it and ``what`` it should hold."""
+    try:
+        with open(path, "rb") as f:  # our handle: np.load leaks its own when the zip is broken
+            z = np.load(f, allow_pickle=False)
+            return z if isinstance(z, np.ndarray) else {k: z[k] for k in z.files}
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
+        raise ValueError(f"{path}: not a readable .npy/.npz file of {what} ({e})") from e
 
 
 def load_prediction(path: str | Path) -> Prediction:
@@ -65,13 +77,13 @@ def load_masks(path: str | Path, allow_short: bool = False, allow_corrupt: bool 
     if not path.exists():
         raise FileNotFoundError(f"dynamic-mask path not found: {path}")
     if path.suffix.lower() in (".npy", ".npz"):
-        z = np.load(path, allow_pickle=False)
+        z = _read_arrays(path, "dynamic masks (bool [T, H, W])")
         if isinstance(z, np.ndarray):
             a = z
         else:
-            keys = [k for k in ("masks", "mask", "dynamic") if k in z.files] or (z.files if len(z.files) == 1 else [])
+            keys = [k for k in ("masks", "mask", "dynamic") if k in z] or (list(z) if len(z) == 1 else [])
             if not keys:
-                raise ValueError(f"{path}: expected key 'masks' (bool [T, H, W]); keys are {sorted(z.files)}")
+                raise ValueError(f"{path}: expected key 'masks' (bool [T, H, W]); keys are {sorted(z)}")
             a = z[keys[0]]
         a = np.asarray(a)
         if a.ndim != 3:
@@ -101,12 +113,14 @@ def load_tracks(path: str | Path, num_frames: int, layout: str = "auto") -> Trac
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"tracks file not found: {path}")
-    z = np.load(path, allow_pickle=False)
-    tk = next((k for k in ("tracks", "pred_tracks", "coords", "trajectories") if k in z.files), None)
+    z = _read_arrays(path, "tracks ([N, T, 2] pixels)")
+    if isinstance(z, np.ndarray):
+        raise ValueError(f"{path}: a single array; expected an .npz with key 'tracks' ([N, T, 2] pixels)")
+    tk = next((k for k in ("tracks", "pred_tracks", "coords", "trajectories") if k in z), None)
     if tk is None:
-        raise ValueError(f"{path}: expected key 'tracks' ([N, T, 2] pixels); keys are {sorted(z.files)}")
+        raise ValueError(f"{path}: expected key 'tracks' ([N, T, 2] pixels); keys are {sorted(z)}")
     xy = np.asarray(z[tk], np.float32)
-    vk = next((k for k in ("visibility", "visible", "pred_visibility", "visibles") if k in z.files), None)
+    vk = next((k for k in ("visibility", "visible", "pred_visibility", "visibles") if k in z), None)
     vis = None if vk is None else np.asarray(z[vk])
     if xy.ndim == 4:  # batched, CoTracker [B, T, N, 2]
         if xy.shape[0] != 1:

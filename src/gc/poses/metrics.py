@@ -23,10 +23,16 @@ def rotation_angle_deg(R: torch.Tensor) -> torch.Tensor:
 
 
 def align_sim3(est_c2w, gt_c2w) -> tuple[float, torch.Tensor, torch.Tensor]:
-    """``(s, R, t)`` mapping estimated camera centres onto ground truth: ``gt ~ s R est + t``."""
+    """``(s, R, t)`` mapping estimated camera centres onto ground truth: ``gt ~ s R est + t``.
+
+    ``est_c2w``, ``gt_c2w``: camera-to-world ``[T, 4, 4]``. When either trajectory does not translate (a pure
+    rotation), the centres fix no scale: ``s = 1`` (the estimate's units taken as the ground truth's) and
+    ``R`` from frame 0's orientations, so spurious estimated translation still counts in the ATE.
+    """
     est, gt = _t(est_c2w), _t(gt_c2w)
     ce, cg = est[:, :3, 3], gt[:, :3, 3]
-    if float((ce - ce.mean(0)).norm(dim=-1).max()) < 1e-12:  # no translation: rotation from frame 0
+    spread = lambda c: float((c - c.mean(0)).norm(dim=-1).max())  # noqa: E731
+    if min(spread(ce), spread(cg)) < 1e-12:  # no translation: rotation from frame 0
         R = gt[0, :3, :3] @ est[0, :3, :3].T
         return 1.0, R, cg.mean(0) - R @ ce.mean(0)
     R, t, s = roma.rigid_points_registration(ce, cg, compute_scaling=True)  # Umeyama sim3

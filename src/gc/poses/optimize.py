@@ -14,8 +14,11 @@ import logging
 import time
 from dataclasses import asdict, dataclass, field
 
+import numpy as np
 import roma
 import torch
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 
 from .intrinsics import focal_scale_intrinsics
 from .lm import solve_lm
@@ -73,8 +76,31 @@ def init_poses(obs: Observations, K: torch.Tensor, min_matches: int = 6) -> tupl
     return torch.stack(c2w), fallback  # [T, 4, 4]
 
 
+def _ranges(frames) -> str:
+    """Frame indices as text: ``[0, 1, 2, 5]`` -> ``"frames 0-2, 5"``, ``[4]`` -> ``"frame 4"``."""
+    out, frames = [], list(frames)
+    for k, f in enumerate(frames):
+        if k == 0 or f != frames[k - 1] + 1:
+            out.append([f, f])
+        else:
+            out[-1][1] = f
+    return ("frame " if len(frames) == 1 else "frames ") + ", ".join(str(a) if a == b else f"{a}-{b}" for a, b in out)
+
+
+def _linked_frames(pairs: Pairs, T: int, ref: int) -> torch.Tensor:
+    """Bool ``[T]``: frames joined to frame ``ref`` by a chain of constrained pairs (shared track rows)."""
+    g = coo_matrix((np.ones(pairs.num), (pairs.fi.numpy(), pairs.fj.numpy())), shape=(T, T))
+    label = connected_components(g, directed=False)[1]
+    return torch.from_numpy(label == label[ref])
+
+
 def optimize_poses(obs: Observations, K: torch.Tensor, cfg: PoseConfig | None = None, progress: bool = True) -> PoseResult:
-    """Optimise camera-to-world poses for ``obs`` with intrinsics ``K [T, 4]`` (pixels)."""
+    """Optimise camera-to-world poses ``[T, 4, 4]`` for ``obs`` with intrinsics ``K [T, 4]`` (pixels).
+
+    Gauge: the world is camera 0, or, when the first frames have no observation (all-invalid point maps),
+    the first observed camera; the frames before it repeat its pose (identity). Frames not linked to it by
+    any chain of shared tracks keep their initial guess; both cases are logged as warnings naming the frames.
+    """
     cfg = cfg or PoseConfig()
     T = obs.num_frames
     if T < 2:
@@ -82,9 +108,9 @@ def optimize_poses(obs: Observations, K: torch.Tensor, cfg: PoseConfig | None = 
     t0 = time.perf_counter()
     K0 = K.to(cfg.dtype).expand(T, 4).contiguous()
     obs = Observations(obs.frame, obs.uv.to(cfg.dtype), obs.z.to(cfg.dtype), obs.valid, T)
-    unseen = int((~obs.frames_observed()).sum())
-    if unseen:
-        log.warning("%d of %d frames have no valid observation; their poses only follow the initialisation", unseen, T)
+    seen = obs.frames_observed()
+    unseen = int((~seen).sum())
+    ref = int(seen.to(torch.uint8).argmax())  # the first observed frame is the world
     if cfg.init == "procrustes":
         init, fallback = init_poses(obs, K0)
         if fallback:
@@ -95,6 +121,14 @@ def optimize_poses(obs: Observations, K: torch.Tensor, cfg: PoseConfig | None = 
         raise ValueError(f"unknown init {cfg.init!r}: expected procrustes or identity")
     scene_scale = float(obs.z[obs.valid].median())
     pairs = Pairs.from_obs(obs)
+    lost = ~_linked_frames(pairs, T, ref)
+    lost[:ref] = False
+    if ref:
+        log.warning("%s: no tracked point with valid depth; the world is camera %d, and they repeat its pose",
+                    _ranges(range(ref)), ref)
+    if lost.any():
+        log.warning("%s: no track with valid depth links them to camera %d (directly or through other frames); "
+                    "their poses only follow the initialisation, a guess", _ranges(lost.nonzero()[:, 0].tolist()), ref)
     state = PoseState(init[:, :3, :3].clone(), init[:, :3, 3].clone(), torch.zeros(T, dtype=cfg.dtype), torch.zeros((), dtype=cfg.dtype))
     loss_init = total_cost(state, pairs, K0, cfg)
     state, history = solve_lm(state, pairs, K0, cfg, scene_scale, progress, cost=loss_init)
@@ -107,12 +141,19 @@ def optimize_poses(obs: Observations, K: torch.Tensor, cfg: PoseConfig | None = 
         loss_final = cost / max(pairs.num, 1)
         err = torch.cat(pix) if pix else torch.zeros(0, dtype=cfg.dtype)
     c2w = roma.Rigid(state.R, state.t).to_homogeneous()  # [T, 4, 4]
+    depth_scale = torch.exp(state.log_s)
+    if ref:  # re-anchor on the first observed camera (its pose and depth scale are free when frame 0 joins no pair)
+        c2w = torch.linalg.solve(c2w[ref], c2w)
+        c2w[:, :3, 3] /= depth_scale[ref]
+        depth_scale = depth_scale / depth_scale[ref]
+        c2w[:ref], depth_scale[:ref] = torch.eye(4, dtype=c2w.dtype), 1.0
     stats = {
         "frames": T,
         "rows": obs.num_rows,
         "observations": int(obs.valid.sum()),
         "pairs": pairs.num,
         "unobserved_frames": unseen,
+        "unlinked_frames": int(lost.sum()),
         "iterations": max(len(history) - 1, 0),
         "loss_init": loss_init,
         "loss_final": loss_final,
@@ -126,4 +167,4 @@ def optimize_poses(obs: Observations, K: torch.Tensor, cfg: PoseConfig | None = 
     log.info("poses: loss %.4g -> %.4g in %d iterations, median reprojection %.3f px (%.1f s)", loss_init, loss_final,
              stats["iterations"], stats["reproj_median_px"], stats["seconds"])
     K_out = focal_scale_intrinsics(K0, torch.exp(state.log_f))
-    return PoseResult(c2w, K_out, torch.exp(state.log_s), init, stats)
+    return PoseResult(c2w, K_out, depth_scale, init, stats)

@@ -70,7 +70,11 @@ def resolve_intrinsics(point_map: np.ndarray, mask: np.ndarray, K: np.ndarray | 
             raise ValueError("--intrinsics given: no intrinsics in the prediction file and none passed with --K")
         return K, "given"
     shared = mode in ("auto", "shared")
-    Kt = estimate_intrinsics(torch.as_tensor(point_map), torch.as_tensor(mask), shared=shared, square=square)  # no copies
+    try:
+        Kt = estimate_intrinsics(torch.as_tensor(point_map), torch.as_tensor(mask), shared=shared, square=square)  # no copies
+    except ValueError as e:
+        hint = "use --intrinsics shared or give --K fx,fy,cx,cy" if not shared else "give --K fx,fy,cx,cy"
+        raise ValueError(f"--intrinsics {mode}: cannot fit the intrinsics to the point map ({e}); {hint}") from e
     return Kt.numpy(), "shared fit" if shared else "per-frame fit"
 
 
