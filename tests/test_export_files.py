@@ -147,3 +147,79 @@ def test_disparity_video(tmp_path):
     while cap.read()[0]:
         frames += 1
     assert frames == 5
+
+
+def test_disparity_range_leaves_out_non_finite_depths(tmp_path):
+    pts, mask = _points(T=4, H=16, W=24)
+    z = pts[..., 2].clone()
+    z[0] *= 0.5  # frame 0 is the nearest: it sets the top of the range
+    want = robust_min_max(1.0 / (z + 1e-4))
+    z[0, 0, 0] = float("nan")  # one bad pixel must not drop its chunk (here frames 0-1) from the range
+    z[1, 3, 4] = float("inf")  # disparity 0: the far end, a finite value like in the release
+    for chunks in ([z[:2], z[2:]], [z[:1], z[1:]]):
+        lo, hi = disparity_range(iter(chunks))
+        assert lo == pytest.approx(want[0], rel=1e-3) and hi == pytest.approx(want[1], rel=1e-3)
+    rgb = colorize_disparity(z, torch.ones_like(mask), *want)
+    assert (rgb[0, 0, 0] == 0).all()  # a NaN pixel is black
+    assert disparity_range(iter([torch.full((2, 4, 4), float("nan"))])) == (0.0, 1.0)
+
+
+def _decode(path):
+    cap = cv2.VideoCapture(str(path))
+    fourcc = int(cap.get(cv2.CAP_PROP_FOURCC)).to_bytes(4, "little").decode(errors="replace")
+    fps = cap.get(cv2.CAP_PROP_FPS)
+    frames = []
+    while True:
+        ok, f = cap.read()
+        if not ok:
+            break
+        frames.append(cv2.cvtColor(f, cv2.COLOR_BGR2RGB))
+    return np.stack(frames), fourcc, fps
+
+
+def test_disparity_video_is_h264_full_size_and_atomic(tmp_path):
+    pytest.importorskip("imageio_ffmpeg")
+    for H, W in ((16, 24), (15, 23)):  # odd sizes: H.264 needs even ones, no pixel of the map may be lost
+        v, u = torch.meshgrid(torch.arange(H), torch.arange(W), indexing="ij")
+        z = (1.0 + (u + v) / (H + W)).expand(3, H, W) * torch.tensor([1.0, 1.2, 1.4])[:, None, None]  # smooth
+        mask = torch.ones(3, H, W, dtype=torch.bool)
+        mask[:, :2, :2] = False
+        path = write_disparity_video(tmp_path / f"d{W}.mp4", lambda z=z, mask=mask: iter([(z, mask)]), fps=12)
+        frames, fourcc, fps = _decode(path)
+        assert fourcc.lower() in ("h264", "avc1") and fps == 12  # browsers play H.264, as the released app's
+        assert frames.shape[0] == 3 and frames.shape[1:3] == (H + H % 2, W + W % 2)
+        want = colorize_disparity(z, mask, *disparity_range(iter([z])))
+        assert np.abs(frames[:, :H, :W].astype(int) - want).mean() < 10  # lossy (4:2:0 on a tiny frame), same picture
+        if H % 2:  # the extra row and column repeat the last ones
+            pad = frames.astype(int)
+            assert np.abs(pad[:, H] - pad[:, H - 1]).mean() < 10 and np.abs(pad[:, :, W] - pad[:, :, W - 1]).mean() < 10
+
+    def failing():
+        yield z[:1], mask[:1]
+        raise OSError("disk full")
+
+    with pytest.raises(OSError, match="disk full"):
+        write_disparity_video(tmp_path / "broken.mp4", failing, fps=12)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["d23.mp4", "d24.mp4"]  # no broken or partial file
+
+
+def test_truncated_ply_names_the_file(tmp_path):
+    pts, mask = _points(T=1)
+    f = tmp_path / "cut.ply"
+    write_ply(f, pts[0].numpy(), None, mask[0].numpy())
+    f.write_bytes(f.read_bytes()[:-7])
+    for mmap in (False, True):
+        with pytest.raises(ValueError, match=r"cut\.ply: truncated PLY"):
+            read_ply(f, mmap=mmap)
+
+
+def test_non_finite_points_are_counted(tmp_path, caplog):
+    pts, mask = _points(T=1)
+    pts = pts[0].numpy()
+    m = mask[0].numpy().copy()
+    pts[0, :3] = np.nan
+    m[0, :3] = [True, True, False]  # two bad points inside the mask, one outside
+    with caplog.at_level("WARNING", logger="gcrafter.export"):
+        n = write_ply(tmp_path / "p.ply", pts, None, m)
+    assert n == m.sum() - 2
+    assert any("p.ply" in r.getMessage() and "2 points are not finite" in r.getMessage() for r in caplog.records)

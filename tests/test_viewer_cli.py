@@ -32,6 +32,8 @@ def _run(argv, capsys, monkeypatch):
     ("video_length", "--video"),
     ("poses_folder", "--poses"),
     ("poses_length", "--poses"),
+    ("poses_ply", "points_static.ply: truncated PLY"),
+    ("poses_scale", "'depth_scale' has shape [3]; expected [4]"),
     ("port", "--port"),
     ("stride", "--stride"),
     ("fps", "--fps"),
@@ -53,6 +55,14 @@ def test_bad_arguments_stop_before_the_server(tmp_path, clip, capsys, monkeypatc
         argv += ["--poses", tmp_path / "frames"]
     elif case == "poses_length":
         argv = [write_result(tmp_path / "longer", 5, 24, 32), "--poses", poses, "--video", write_frames(tmp_path / "l", 5, 24, 32)]
+    elif case == "poses_ply":
+        ply = poses / "points_static.ply"
+        ply.write_bytes(ply.read_bytes()[:-10])
+        argv += ["--poses", poses]
+    elif case == "poses_scale":
+        z = dict(np.load(poses / "poses.npz"))
+        np.savez(poses / "poses.npz", **z, depth_scale=np.ones(3))
+        argv += ["--poses", poses]
     elif case == "port":
         argv += ["--port", "70000"]
     elif case == "stride":
@@ -108,3 +118,16 @@ def test_viewer_scene_follows_the_controls(clip):
         np.testing.assert_allclose(v.cloud.point_size, 2 * v.base_size)
     finally:
         server.stop()
+
+
+def test_a_damaged_result_ends_with_one_line(tmp_path, capsys):
+    """The headers are fine, the data is not (bit rot): the load fails after the server started, still as one
+    line naming the file and the key, exit code 2."""
+    pytest.importorskip("viser")
+    npz = write_result(tmp_path, 4, 24, 32)
+    data = bytearray(npz.read_bytes())
+    data[len(data) // 3 : len(data) // 3 + 8] = b"\xff" * 8  # inside point_map.npy: a bad CRC
+    npz.write_bytes(bytes(data))
+    assert view.main([str(npz), "--port", "0", "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("gcrafter-view: error: ") and "clip.npz: array 'point_map' is damaged" in err[-1], err

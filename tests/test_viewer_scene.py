@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from gcrafter.export import frustum_corners, frustum_depth, frustum_segments, iter_npz_rows
-from gcrafter.poses.fusion import fuse_point_maps
+from gcrafter.poses.fusion import depth_edges, fuse_point_maps
 from gcrafter.viewer import check_inputs, frame_points, grid_stride, load_frame_clouds, load_pose_scene
 from gcrafter.viewer.scene import (
     FrameClouds,
@@ -20,6 +20,7 @@ from gcrafter.viewer.scene import (
     even_subset,
     thumbnail,
     to_world,
+    viewer_frustum_size,
 )
 from tests.viewer_fixtures import (
     FOCAL,
@@ -55,7 +56,8 @@ def test_load_keeps_only_the_grid_with_video_colours(tmp_path):
     np.testing.assert_array_equal(clouds.colors, frames(T, H, W)[:, ::3, ::3])
     assert clouds.images.shape == (T, 12, 16, 3)
     assert seen == [(1, 3), (2, 3), (3, 3)]
-    assert clouds.nbytes == clouds.points.nbytes + clouds.mask.nbytes + clouds.colors.nbytes + clouds.images.nbytes
+    assert clouds.jump.shape == (T, 8, 11) and clouds.jump.dtype == np.float16
+    assert clouds.nbytes == sum(a.nbytes for a in (clouds.points, clouds.mask, clouds.colors, clouds.images, clouds.jump))
     np.testing.assert_allclose(inputs.K[0], [FOCAL, FOCAL, (W - 1) / 2, (H - 1) / 2])
 
 
@@ -165,3 +167,56 @@ def test_npz_rows_stream_stored_and_deflated(tmp_path):
         zf.writestr("a.npy", whole.getvalue()[:-10])  # the last row is cut
     with pytest.raises(ValueError, match="truncated"):
         list(iter_npz_rows(tmp_path / "short.npz", "a"))
+
+
+def test_npz_rows_name_a_damaged_member(tmp_path):
+    a = np.arange(6 * 50 * 3, dtype=np.float16).reshape(6, 50, 3)
+    for saver in (np.savez, np.savez_compressed):
+        f = tmp_path / f"{saver.__name__}.npz"
+        saver(f, point_map=a)
+        with zipfile.ZipFile(f) as zf:
+            info = zf.getinfo("point_map.npy")
+        data = bytearray(f.read_bytes())
+        mid = info.header_offset + 30 + len(info.filename) + info.compress_size // 2
+        data[mid : mid + 8] = bytes(255 - b for b in data[mid : mid + 8])  # bit rot: bad CRC or broken deflate
+        f.write_bytes(bytes(data))
+        with pytest.raises(ValueError, match=rf"{f.name}: array 'point_map' is damaged"):
+            list(iter_npz_rows(f, "point_map"))
+
+
+def _ground_result(folder, T=1, H=96, W=128, f=60.0):
+    """A flat ground plane 1.5 below the camera (y down) up to a wall at depth 60 above the horizon."""
+    v, u = np.mgrid[0:H, 0:W].astype(np.float32)
+    cy = (H - 1) / 2
+    z = np.where(v > cy + 1, f * 1.5 / np.maximum(v - cy, 1e-3), 60.0).astype(np.float32)
+    pts = np.stack([(u - (W - 1) / 2) / f * z, (v - cy) / f * z, z], -1)
+    path = folder / "ground.npz"
+    np.savez(path, point_map=np.repeat(pts[None], T, 0).astype(np.float16), mask=np.ones((T, H, W), bool))
+    return path
+
+
+def test_edge_filter_does_not_depend_on_the_load_stride(tmp_path):
+    inputs = check_inputs(_ground_result(tmp_path))
+    full = load_frame_clouds(inputs, stride=1)
+    pts, _ = frame_points(full, 0, edge_threshold=0.05)
+    assert 0 < len(pts) < full.mask[0].sum()  # some of the far ground and the wall's edge go
+    for s in (2, 4):
+        grid = load_frame_clouds(inputs, stride=s)
+        got, _ = frame_points(grid, 0, edge_threshold=0.05)
+        # the points kept on the stride-s grid are those the full-resolution filter keeps at the grid pixels
+        z = np.where(full.mask[0], full.points[0][..., 2], np.nan)
+        want = full.points[0][::s, ::s][(full.mask[0] & ~depth_edges(z, 0.05, dilate=0))[::s, ::s]]
+        np.testing.assert_array_equal(got, want)
+
+
+def test_sizes_come_from_the_first_frame_with_points():
+    clouds = _clouds(T=3)
+    later = FrameClouds(clouds.points[1:], clouds.mask[1:], clouds.colors[1:], clouds.images[1:], 1, (12, 16))
+    ref = default_point_size(later), viewer_frustum_size(later)
+    clouds.mask[0] = False  # a first frame without any valid point (a fade-in, a black frame)
+    clouds.points[0] = np.nan
+    assert clouds.reference_frame == 1
+    assert default_point_size(clouds) == pytest.approx(ref[0], rel=1e-6)
+    assert viewer_frustum_size(clouds) == pytest.approx(ref[1], rel=1e-6)
+    clouds.mask[:] = False
+    assert clouds.reference_frame == 0 and default_point_size(clouds) == 0.01

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import os
 import zipfile
+import zlib
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -123,12 +124,17 @@ def read_npz_header(path: str | Path) -> dict[str, tuple[tuple[int, ...], np.dty
 
 def iter_npz_rows(path: str | Path, key: str, rows: int = 1) -> Iterator[np.ndarray]:
     """Consecutive slices ``[<= rows, ...]`` along the first axis of array ``key`` of an ``.npz`` (stored or
-    deflated), read from the archive as they are needed: memory stays at one slice."""
+    deflated), read from the archive as they are needed: memory stays at one slice. A damaged archive (bad
+    CRC, broken deflate stream, cut file) raises :class:`ValueError` naming the file and the key (a bad CRC
+    shows at the last row, when the whole array has been read)."""
     with zipfile.ZipFile(path) as zf:
         if f"{key}.npy" not in zf.namelist():
             raise KeyError(f"{path}: no array {key!r}")
         with zf.open(f"{key}.npy") as f:
-            shape, fortran, dtype = _read_npy_header(f)
+            try:
+                shape, fortran, dtype = _read_npy_header(f)
+            except (zipfile.BadZipFile, zlib.error, EOFError) as e:
+                raise ValueError(f"{path}: array {key!r} is damaged ({e}; found reading its header)") from e
             if dtype.hasobject:
                 raise ValueError(f"{path}: array {key!r} holds Python objects; expected numbers")
             if fortran and len(shape) > 1:
@@ -140,7 +146,10 @@ def iter_npz_rows(path: str | Path, key: str, rows: int = 1) -> Iterator[np.ndar
             row_bytes = int(np.prod(row_shape, dtype=np.int64)) * dtype.itemsize
             for start in range(0, shape[0], rows):
                 n = min(rows, shape[0] - start)
-                buf = f.read(n * row_bytes)
+                try:
+                    buf = f.read(n * row_bytes)
+                except (zipfile.BadZipFile, zlib.error, EOFError) as e:
+                    raise ValueError(f"{path}: array {key!r} is damaged ({e}; found reading row {start})") from e
                 if len(buf) != n * row_bytes:
                     raise ValueError(f"{path}: array {key!r} is truncated (rows from {start} on are missing)")
                 yield np.frombuffer(buf, dtype).reshape(n, *row_shape)

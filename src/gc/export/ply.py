@@ -36,7 +36,7 @@ def write_ply(
     with ``omit_missing_colors``. ``binary=False`` writes ASCII. Written to a temporary name and renamed, so
     a reader never sees half a file. Returns the number of vertices written.
     """
-    pts, col = valid_points(points, colors, mask, who="write_ply")
+    pts, col = valid_points(points, colors, mask, who=f"write_ply {path}")
     coloured = col is not None or not omit_missing_colors
     if col is None and coloured:
         col = np.full((pts.shape[0], 3), 255, dtype=np.uint8)
@@ -88,7 +88,8 @@ def read_ply_header(path: str | Path) -> tuple[dict, int]:
 
 def read_ply(path: str | Path, mmap: bool = False) -> np.ndarray:
     """The vertices of a binary PLY written by :func:`write_ply` as a structured array (``PLY_DTYPE``, or
-    ``x y z`` only for a colourless one); ``mmap=True`` maps the file instead of reading it."""
+    ``x y z`` only for a colourless one); ``mmap=True`` maps the file instead of reading it. A file shorter than
+    its header announces raises :class:`ValueError` naming it."""
     info, offset = read_ply_header(path)
     if info.get("format") != "binary_little_endian":
         raise ValueError(f"{path}: expected binary_little_endian, got {info.get('format')}")
@@ -96,6 +97,10 @@ def read_ply(path: str | Path, mmap: bool = False) -> np.ndarray:
     dtype = PLY_DTYPE if names == list(PLY_DTYPE.names) else np.dtype(_XYZ)
     if names != list(dtype.names):
         raise ValueError(f"{path}: vertex properties {names}; expected {list(PLY_DTYPE.names)} or x y z")
+    need, have = offset + info["vertex"] * dtype.itemsize, Path(path).stat().st_size
+    if have < need:
+        raise ValueError(f"{path}: truncated PLY: the header announces {info['vertex']} vertices ({need} bytes), "
+                         f"the file has {have} bytes")
     if mmap:
         if info["vertex"] == 0:
             return np.zeros(0, dtype)

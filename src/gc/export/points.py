@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 
 __all__ = ["colors_to_uint8", "valid_points"]
+
+log = logging.getLogger(__name__)
 
 
 def colors_to_uint8(colors: np.ndarray) -> np.ndarray:
@@ -19,14 +23,20 @@ def valid_points(
     points: np.ndarray, colors: np.ndarray | None = None, mask: np.ndarray | None = None, who: str = "export"
 ) -> tuple[np.ndarray, np.ndarray | None]:
     """``points [..., 3]`` where ``mask`` is True and every coordinate is finite -> ``(xyz [N, 3] float32,
-    rgb [N, 3] uint8 or None)``; ``colors [..., 3]`` as in :func:`colors_to_uint8`, one per point."""
+    rgb [N, 3] uint8 or None)``; ``colors [..., 3]`` as in :func:`colors_to_uint8`, one per point. Non-finite
+    points (inside the mask, or anywhere without one) are dropped with a counted warning."""
     pts = np.asarray(points, dtype=np.float32).reshape(-1, 3)  # [P, 3]
     keep = np.isfinite(pts).all(axis=1)
     if mask is not None:
         m = np.asarray(mask, dtype=bool).reshape(-1)
         if m.shape[0] != pts.shape[0]:
             raise ValueError(f"{who}: {pts.shape[0]} points but {m.shape[0]} mask values")
+        dropped = int((m & ~keep).sum())
         keep &= m
+    else:
+        dropped = int((~keep).sum())
+    if dropped:
+        log.warning("%s: %d points are not finite (NaN or inf); left out", who, dropped)
     if colors is None:
         return pts[keep], None
     col = np.asarray(colors).reshape(-1, 3)

@@ -125,7 +125,9 @@ class Viewer:
                 self.trajectory.append(scene.add_camera_frustum(
                     f"/cameras/{t:05d}", float(self._fov[t]), self._aspect, scale=self.frustum_size * 0.6,
                     color=TRAJECTORY_COLOR, thickness=1.0, thickness_units="screen", wxyz=wxyz, position=pos))
-        z = float(np.median(self.clouds.points[0][..., 2][self.clouds.mask[0]])) if self.clouds.mask[0].any() else 1.0
+        t0 = self.clouds.reference_frame
+        ok = self.clouds.valid(t0)
+        z = float(np.median(self.clouds.points[t0][..., 2][ok])) if ok.any() else 1.0
         self.server.initial_camera.position = (0.0, -0.15 * z, -0.4 * z)
         self.server.initial_camera.look_at = (0.0, 0.0, z)
         self.server.initial_camera.up = (0.0, -1.0, 0.0)

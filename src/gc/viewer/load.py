@@ -11,6 +11,7 @@ from __future__ import annotations
 import logging
 import math
 import zipfile
+import zlib
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,7 +24,7 @@ from ..export.ply import read_ply, read_ply_header
 from ..export.prediction import PredictionError
 from ..export.prediction import _intrinsics as npz_intrinsics
 from ..media.frames import FrameSource, open_source
-from .scene import FrameClouds, PoseScene, depth_colors, even_subset, thumbnail, thumbnail_size
+from .scene import FrameClouds, PoseScene, depth_colors, even_subset, relative_jump, thumbnail, thumbnail_size
 
 __all__ = ["ViewInputs", "check_inputs", "load_frame_clouds", "load_pose_scene"]
 
@@ -80,6 +81,9 @@ def _result_intrinsics(path: Path, T: int, H: int, W: int) -> np.ndarray | None:
         except PredictionError as e:
             log.warning("%s; the camera view draws no frustum", e)
             return None
+        except (OSError, ValueError, zipfile.BadZipFile, zlib.error, EOFError) as e:
+            log.warning("%s: key %r is unreadable (%s); the camera view draws no frustum", path, key, e)
+            return None
     return K if (K[:, :2] > 0).all() else None
 
 
@@ -105,6 +109,7 @@ def _check_poses(folder: Path, T: int, H: int, W: int) -> np.ndarray:
             c2w = np.asarray(z["c2w"], np.float64)
             K = np.asarray(z["K"], np.float64)
             size = tuple(int(v) for v in z["image_size"]) if "image_size" in z.files else (H, W)
+            scale = np.asarray(z["depth_scale"]) if "depth_scale" in z.files else None
     except (OSError, ValueError, KeyError, zipfile.BadZipFile) as e:
         raise ValueError(f"--poses {f}: not a poses.npz with 'c2w' [T, 4, 4] and 'K' [T, 4] ({e})") from e
     if c2w.shape != (T, 4, 4) or K.shape != (T, 4) or not np.isfinite(c2w).all():
@@ -112,8 +117,15 @@ def _check_poses(folder: Path, T: int, H: int, W: int) -> np.ndarray:
                          f"[{T}, 4, 4] and [{T}, 4] for the {T} frames of the result")
     if size != (H, W):
         raise ValueError(f"--poses {f}: cameras are for {size[1]}x{size[0]} images, the point map is {W}x{H}")
-    if (folder / "points_static.ply").is_file():
-        read_ply_header(folder / "points_static.ply")  # ValueError names the file
+    if scale is not None and scale.shape != (T,):
+        raise ValueError(f"--poses {f}: 'depth_scale' has shape {list(scale.shape)}; expected [{T}]")
+    static = folder / "points_static.ply"
+    if static.is_file():
+        info, _ = read_ply_header(static)  # ValueError names the file
+        if info.get("format") == "binary_little_endian":
+            read_ply(static, mmap=True)  # and a truncated body
+    if (folder / "points_dynamic.npz").is_file():
+        _dynamic_header(folder / "points_dynamic.npz")
     return K
 
 
@@ -149,32 +161,47 @@ def _video_frames(source: FrameSource, H: int, W: int) -> Iterator[np.ndarray]:
 def load_frame_clouds(inputs: ViewInputs, stride: int, progress: Progress | None = None,
                       thumbnail_side: int = 256) -> FrameClouds:
     """Every ``stride``-th pixel (rows and columns) of every frame, streamed: at most one full frame of the
-    point map, mask and video is in memory besides the kept grid. ``progress(done, total)`` after each frame."""
+    point map, mask and video is in memory besides the kept grid. The edge filter's depth jumps are taken
+    on the full frame (:func:`~gcrafter.viewer.scene.relative_jump`). Points in the mask that are not finite
+    or not in front (z <= 0) are dropped with one counted warning. ``progress(done, total)`` after each frame."""
     T, H, W, s = inputs.num_frames, inputs.height, inputs.width, stride
     h, w = math.ceil(H / s), math.ceil(W / s)
     points = np.empty((T, h, w, 3), np.float32)
     mask = np.empty((T, h, w), bool)
     colors = np.empty((T, h, w, 3), np.uint8)
+    jump = np.empty((T, h, w), np.float16)
     images = np.empty((T, *thumbnail_size(H, W, thumbnail_side), 3), np.uint8)
     pm_rows = iter_npz_rows(inputs.result, "point_map")
     mk_rows = iter_npz_rows(inputs.result, "mask") if inputs.has_mask else None
     frames = _video_frames(inputs.video, H, W) if inputs.video is not None else None
+    dropped = 0
     for t in range(T):
-        points[t] = next(pm_rows)[0, ::s, ::s]
-        ok = np.isfinite(points[t]).all(-1) & (points[t, ..., 2] > 0)
-        mask[t] = ok & next(mk_rows)[0, ::s, ::s].astype(bool) if mk_rows is not None else ok
+        pm = next(pm_rows)[0]  # [H, W, 3], the file's float type
+        points[t] = pm[::s, ::s]
+        ok = np.isfinite(points[t]).all(-1) & (points[t, ..., 2] > 0)  # [h, w]
+        z = pm[..., 2].astype(np.float32)  # [H, W]: the neighbours of the edge filter
+        if mk_rows is not None:
+            mk = next(mk_rows)[0].astype(bool)  # [H, W]
+            dropped += int((mk[::s, ::s] & ~ok).sum())
+            ok &= mk[::s, ::s]
+            z[~mk] = np.nan
+        mask[t] = ok
+        jump[t] = relative_jump(z, s)
         if frames is not None:
             rgb = next(frames)
             colors[t] = rgb[::s, ::s]
             images[t] = thumbnail(rgb, thumbnail_side)
         if progress is not None:
             progress(t + 1, T)
+    if dropped:
+        log.warning("%s: %d kept points in the mask are not finite or not in front of the camera (z <= 0); "
+                    "not drawn", inputs.result, dropped)
     if frames is None:
         depth_colors(points[..., 2], mask, out=colors)
         th, tw = images.shape[1:3]
         for t in range(T):
             images[t] = cv2.resize(colors[t], (tw, th), interpolation=cv2.INTER_NEAREST)
-    return FrameClouds(points, mask, colors, images, s, (H, W))
+    return FrameClouds(points, mask, colors, images, s, (H, W), jump)
 
 
 def _static_cloud(path: Path, max_points: int) -> tuple[np.ndarray, np.ndarray]:
@@ -199,13 +226,22 @@ def _static_cloud(path: Path, max_points: int) -> tuple[np.ndarray, np.ndarray]:
     return pts, np.ascontiguousarray(cols, np.uint8)
 
 
-def _dynamic_points(path: Path, T: int, max_points: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    hdr = read_npz_header(path)
+def _dynamic_header(path: Path) -> int:
+    """The number ``N`` of dynamic points in ``points_dynamic.npz`` (``points [N, 3]``, ``colors [N, 3]``,
+    ``frame [N]``), checked from its header."""
+    try:
+        hdr = read_npz_header(path)
+    except (OSError, zipfile.BadZipFile, ValueError) as e:
+        raise ValueError(f"--poses {path}: not a readable .npz file ({e})") from e
     for key, tail in (("points", (3,)), ("colors", (3,)), ("frame", ())):
         if key not in hdr or tuple(hdr[key][0][1:]) != tail or hdr[key][0][0] != hdr["points"][0][0]:
             raise ValueError(f"{path}: expected points [N, 3], colors [N, 3] and frame [N]; got "
                              f"{ {k: list(v[0]) for k, v in hdr.items()} }")
-    n = hdr["points"][0][0]
+    return int(hdr["points"][0][0])
+
+
+def _dynamic_points(path: Path, T: int, max_points: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    n = _dynamic_header(path)
     step = max(1, math.ceil(n / max_points))
     chunk = 1 << 20
     keep_p, keep_c, keep_f = [], [], []

@@ -28,6 +28,7 @@ __all__ = [
     "even_subset",
     "frame_points",
     "grid_stride",
+    "relative_jump",
     "thumbnail",
     "thumbnail_size",
     "to_world",
@@ -38,8 +39,9 @@ __all__ = [
 @dataclass
 class FrameClouds:
     """Per-frame point maps kept on a grid every ``stride`` pixels of the ``full_size = (H, W)`` maps:
-    ``points [T, h, w, 3]`` float32 (camera frame), ``mask [T, h, w]`` bool, ``colors [T, h, w, 3]`` uint8
-    and ``images [T, th, tw, 3]`` uint8 (the frames, small, for the camera frusta)."""
+    ``points [T, h, w, 3]`` float32 (camera frame), ``mask [T, h, w]`` bool, ``colors [T, h, w, 3]`` uint8,
+    ``images [T, th, tw, 3]`` uint8 (the frames, small, for the camera frusta) and ``jump [T, h, w]`` float16
+    (:func:`relative_jump` of the full-resolution depth at the kept pixels; None: computed on the grid)."""
 
     points: np.ndarray
     mask: np.ndarray
@@ -47,6 +49,7 @@ class FrameClouds:
     images: np.ndarray
     stride: int
     full_size: tuple[int, int]
+    jump: np.ndarray | None = None
 
     @property
     def num_frames(self) -> int:
@@ -54,7 +57,18 @@ class FrameClouds:
 
     @property
     def nbytes(self) -> int:
-        return sum(a.nbytes for a in (self.points, self.mask, self.colors, self.images))
+        arrays = (self.points, self.mask, self.colors, self.images, self.jump)
+        return sum(a.nbytes for a in arrays if a is not None)
+
+    def valid(self, t: int) -> np.ndarray:
+        """Bool ``[h, w]``: the kept points of frame ``t`` that are in the mask, finite and in front (z > 0)."""
+        pts = self.points[t]
+        return self.mask[t] & np.isfinite(pts).all(-1) & (pts[..., 2] > 0)
+
+    @property
+    def reference_frame(self) -> int:
+        """The first frame with a valid point (0 when none has one): sizes and the first view derive from it."""
+        return next((t for t in range(self.num_frames) if self.valid(t).any()), 0)
 
 
 @dataclass
@@ -116,6 +130,23 @@ def depth_colors(depth: np.ndarray, mask: np.ndarray, out: np.ndarray | None = N
     return out
 
 
+def relative_jump(depth: np.ndarray, stride: int = 1) -> np.ndarray:
+    """Float32 ``[ceil(H / stride), ceil(W / stride)]``: at every ``stride``-th pixel of ``depth [H, W]``, the
+    largest relative depth jump ``|a - b| / min(a, b)`` to its four full-resolution neighbours, 0 where it or
+    the neighbour is invalid (NaN, inf, <= 0). With ``stride=1``, ``relative_jump(d) > threshold`` is
+    ``gcrafter.poses.fusion.depth_edges(d, threshold, dilate=0)``."""
+    H, W = depth.shape
+    z = np.asarray(depth, np.float32)
+    z = np.pad(np.where(np.isfinite(z) & (z > 0), z, np.nan), 1, constant_values=np.nan)  # [H + 2, W + 2]
+    centre = z[1 : H + 1 : stride, 1 : W + 1 : stride]  # [h, w]
+    out = np.zeros(centre.shape, np.float32)
+    with np.errstate(invalid="ignore", over="ignore"):
+        for dv, du in ((0, 1), (0, -1), (1, 0), (-1, 0)):
+            nb = z[1 + dv : H + 1 + dv : stride, 1 + du : W + 1 + du : stride]  # [h, w]
+            np.fmax(out, np.abs(centre - nb) / np.minimum(centre, nb), out=out)  # NaN (invalid) pairs: no jump
+    return out
+
+
 def frame_points(
     clouds: FrameClouds,
     t: int,
@@ -126,11 +157,14 @@ def frame_points(
     """The points ``[N, 3]`` float32 and colours ``[N, 3]`` uint8 of frame ``t`` to draw: every ``stride``-th
     point of the kept grid, valid and finite, without the pixels next to a relative depth jump above
     ``edge_threshold`` (0: off; flying points between foreground and background) and without those farther
-    than the ``far_percentile`` of the frame's depths (100: off)."""
+    than the ``far_percentile`` of the frame's depths (100: off). Jumps are between neighbouring pixels of
+    the full-resolution map (``clouds.jump``), so the filter does not depend on the load-time stride."""
     pts = np.asarray(clouds.points[t, ::stride, ::stride], np.float32)  # [h', w', 3]
     z = pts[..., 2]
     keep = clouds.mask[t, ::stride, ::stride] & np.isfinite(pts).all(-1) & (z > 0)
-    if edge_threshold > 0:
+    if edge_threshold > 0 and clouds.jump is not None:
+        keep &= ~(clouds.jump[t, ::stride, ::stride] > edge_threshold)
+    elif edge_threshold > 0:
         keep &= ~depth_edges(np.where(keep, z, np.nan), edge_threshold, dilate=0)
     if far_percentile < 100 and keep.any():
         keep &= z <= np.percentile(z[keep], far_percentile)
@@ -150,15 +184,18 @@ def camera_fov(K: np.ndarray, height: int, width: int) -> tuple[np.ndarray, floa
 
 
 def default_point_size(clouds: FrameClouds, K: np.ndarray | None = None) -> float:
-    """The footprint of one kept grid cell at the median depth of frame 0 (scene units): points then tile
-    the surface without gaps. The pixel pitch comes from ``K [T, 4]``, else from the point map's ``x / z``."""
-    pts = np.asarray(clouds.points[0], np.float32)
-    ok = clouds.mask[0] & np.isfinite(pts).all(-1) & (pts[..., 2] > 0)
+    """The footprint of one kept grid cell at the median depth of the first frame with points (scene units,
+    :attr:`FrameClouds.reference_frame`): points then tile the surface without gaps. The pixel pitch comes
+    from ``K [T, 4]``, else from the point map's ``x / z``."""
+    t = clouds.reference_frame
+    pts = np.asarray(clouds.points[t], np.float32)
+    ok = clouds.valid(t)
     if not ok.any():
         return 0.01
     z = float(np.median(pts[..., 2][ok]))
     if K is not None:
-        pitch = 1.0 / float(np.asarray(K).reshape(-1, 4)[0, 0])
+        K = np.asarray(K).reshape(-1, 4)
+        pitch = 1.0 / float(K[min(t, len(K) - 1), 0])
     else:
         u = pts[..., 0][ok] / pts[..., 2][ok]
         pitch = float(np.percentile(u, 95) - np.percentile(u, 5)) / (0.9 * clouds.full_size[1])
@@ -166,8 +203,9 @@ def default_point_size(clouds: FrameClouds, K: np.ndarray | None = None) -> floa
 
 
 def viewer_frustum_size(clouds: FrameClouds, c2w: np.ndarray | None = None) -> float:
-    """Frustum depth for the viewer: :func:`gcrafter.export.frustum_depth` of frame 0's points."""
-    pts, _ = frame_points(clouds, 0, stride=max(1, clouds.points.shape[1] // 64))
+    """Frustum depth for the viewer: :func:`gcrafter.export.frustum_depth` of the points of the first frame
+    with points."""
+    pts, _ = frame_points(clouds, clouds.reference_frame, stride=max(1, clouds.points.shape[1] // 64))
     return frustum_depth(pts, np.eye(4)[None] if c2w is None else c2w)
 
 
