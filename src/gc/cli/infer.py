@@ -240,6 +240,8 @@ def run_video(
         writer.add_array("intrinsics", K.numpy().astype(np.float32))
         writer.add_array("nf", nf.numpy().astype(np.float32))
         writer.add_array("focal", K[:, 0].numpy().astype(np.float32))
+        writer.add_array("process_stride", np.int32(args.process_stride))  # the video's frames it holds (viewer,
+        writer.add_array("process_length", np.int32(args.process_length))  # poses: export.frame_selection)
     except BaseException:
         writer.abort()
         raise

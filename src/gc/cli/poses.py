@@ -21,6 +21,7 @@ import numpy as np
 import torch
 
 from gcrafter.cli.checks import add_input_flags, check_poses_args, report
+from gcrafter.export.prediction import frame_selection
 from gcrafter.poses.fusion import fuse_point_maps
 from gcrafter.poses.io import (
     load_frames,
@@ -111,10 +112,13 @@ def run(args: argparse.Namespace) -> dict:
     if args.video is None and args.tracks is None:
         raise ValueError("VIDEO is required unless --tracks is given (the built-in tracker needs the frames)")
     frames = None
+    selection = frame_selection(pred.path)  # the video's frames the prediction holds (gcrafter-infer's stride)
+    kept = "" if selection == (1, -1) else " (read with the prediction's --process-stride {} --process-length {})"
+    kept = kept.format(*selection)
     if args.video is not None:
-        frames = load_frames(args.video, args.allow_short_video, args.allow_corrupt_frames)
+        frames = load_frames(args.video, args.allow_short_video, args.allow_corrupt_frames, selection)
         if len(frames) != T:
-            raise ValueError(f"{args.video}: video has {len(frames)} frames but the prediction has {T}")
+            raise ValueError(f"{args.video}: video has {len(frames)} frames{kept} but the prediction has {T}")
         _match_resolution("frames", frames.shape[1:3], (H, W), args.video)
         src_hw = frames.shape[1:3]
         if src_hw != (H, W):
@@ -124,9 +128,9 @@ def run(args: argparse.Namespace) -> dict:
         src_hw = (H, W)
     dynamic = None
     if args.dynamic_masks:
-        dynamic = load_masks(args.dynamic_masks, args.allow_short_video, args.allow_corrupt_frames)
+        dynamic = load_masks(args.dynamic_masks, args.allow_short_video, args.allow_corrupt_frames, selection)
         if len(dynamic) != T:
-            raise ValueError(f"{args.dynamic_masks}: {len(dynamic)} dynamic masks but the prediction has {T} frames")
+            raise ValueError(f"{args.dynamic_masks}: {len(dynamic)} dynamic masks{kept} but the prediction has {T} frames")
         _match_resolution("dynamic masks", dynamic.shape[1:3], (H, W), args.dynamic_masks)
         dynamic = resize_masks(dynamic, H, W)
     tracks = None

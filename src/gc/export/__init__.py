@@ -7,7 +7,7 @@ from .glb import GLTF_FROM_OPENCV, write_glb
 from .npz import StreamingNpzWriter, iter_npz_rows, npz_is_complete, read_npz_header
 from .ply import read_ply, read_ply_header, write_ply
 from .points import colors_to_uint8, valid_points
-from .prediction import PREDICTION_KINDS, Prediction, PredictionError, read_prediction
+from .prediction import PREDICTION_KINDS, Prediction, PredictionError, frame_selection, read_prediction
 
 __all__ = [
     "GLTF_FROM_OPENCV",
@@ -18,6 +18,7 @@ __all__ = [
     "colorize_disparity",
     "colors_to_uint8",
     "disparity_range",
+    "frame_selection",
     "frustum_corners",
     "frustum_depth",
     "frustum_segments",

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["PREDICTION_KINDS", "Prediction", "PredictionError", "read_prediction"]
+__all__ = ["PREDICTION_KINDS", "Prediction", "PredictionError", "frame_selection", "read_prediction"]
 
 PREDICTION_KINDS = ("point_map", "disparity", "depth")  # looked up in this order
 _LAYOUT = {"point_map": "[T, H, W, 3]", "disparity": "[T, H, W]", "depth": "[T, H, W]"}
@@ -52,6 +52,24 @@ class Prediction:
         if self.kind != "point_map":
             raise PredictionError(f"{self.path}: holds {self.kind!r}, not a point map")
         return self.values
+
+
+def frame_selection(path: str | Path) -> tuple[int, int]:
+    """``(process_stride, process_length)``: which frames of its video a ``gcrafter-infer`` result holds (every
+    ``process_stride``-th, the first ``process_length`` of those; -1: all), as stored in its npz; ``(1, -1)``
+    for a file without them (the released ``run.py``'s own output, another method's result)."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            keys = ("process_stride", "process_length")
+            if not all(k in z.files for k in keys):
+                return 1, -1
+            stride, length = (int(np.asarray(z[k]).reshape(())) for k in keys)
+    except (OSError, ValueError, zipfile.BadZipFile) as e:
+        raise PredictionError(f"{path}: cannot read 'process_stride'/'process_length' ({e})") from e
+    if stride < 1 or length == 0 or length < -1:
+        raise PredictionError(f"{path}: 'process_stride' {stride} / 'process_length' {length}; expected a stride "
+                              ">= 1 and a length > 0 or -1")
+    return stride, length
 
 
 def _intrinsics(z, key: str, T: int, H: int, W: int, path: Path) -> np.ndarray:

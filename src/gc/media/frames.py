@@ -63,7 +63,8 @@ def _to_tensor(rgb: np.ndarray) -> torch.Tensor:
 
 
 class FrameSource(ABC):
-    """Base: ``name``, ``height``, ``width``, ``fps``, ``count()`` and ``chunks(size)``."""
+    """Base: ``name``, ``height``, ``width``, ``fps`` (frames per second of the kept frames), ``count()`` and
+    ``chunks(size)``."""
 
     name: str = "video"
     height: int = 0
@@ -166,8 +167,8 @@ class VideoFileSource(_DecodedSource):
             if not ok or frame is None:
                 raise InputError(f"{self.path}: no frame could be decoded (empty or corrupt video)")
             self.height, self.width = int(frame.shape[0]), int(frame.shape[1])
-            fps = cap.get(cv2.CAP_PROP_FPS)
-            self.fps = float(fps) if fps and fps > 0 else 24.0
+            fps = cap.get(cv2.CAP_PROP_FPS)  # of the file's frames; ``self.fps`` is of the kept ones
+            self.fps = (float(fps) if fps and fps > 0 else 24.0) / self.rule.stride
             header = cap.get(cv2.CAP_PROP_FRAME_COUNT)
             self.header_frames = int(header) if header and header > 0 else None  # None: not announced
         finally:

@@ -61,18 +61,23 @@ def load_prediction(path: str | Path) -> Prediction:
     return pred
 
 
-def load_frames(path: str | Path, allow_short: bool = False, allow_corrupt: bool = False) -> np.ndarray:
+def load_frames(path: str | Path, allow_short: bool = False, allow_corrupt: bool = False,
+                selection: tuple[int, int] = (1, -1)) -> np.ndarray:
     """RGB frames ``[T, H, W, 3]`` uint8 from a video file or a folder of images (:mod:`gcrafter.media.frames`:
-    natural name order, a short video or an incomplete image refused unless allowed)."""
+    natural name order, a short video or an incomplete image refused unless allowed); ``selection``: the
+    ``(process_stride, process_length)`` of the prediction (:func:`gcrafter.export.frame_selection`)."""
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"video not found: {path}")
-    return read_frames(path, allow_short=allow_short, allow_corrupt=allow_corrupt)
+    return read_frames(path, *selection, allow_short=allow_short, allow_corrupt=allow_corrupt)
 
 
-def load_masks(path: str | Path, allow_short: bool = False, allow_corrupt: bool = False) -> np.ndarray:
+def load_masks(path: str | Path, allow_short: bool = False, allow_corrupt: bool = False,
+               selection: tuple[int, int] = (1, -1)) -> np.ndarray:
     """Dynamic-object masks ``[T, H, W]`` bool (True = moving) from a mask video, an image folder
-    (non-zero / > 127 = dynamic) or an ``.npy``/``.npz`` array (key ``masks``, ``mask`` or the only key)."""
+    (non-zero / > 127 = dynamic) or an ``.npy``/``.npz`` array (key ``masks``, ``mask`` or the only key).
+    ``selection`` (as in :func:`load_frames`) picks the frames of a mask video or folder; arrays are taken as
+    they are (one mask per predicted frame)."""
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"dynamic-mask path not found: {path}")
@@ -90,11 +95,13 @@ def load_masks(path: str | Path, allow_short: bool = False, allow_corrupt: bool 
             raise ValueError(f"{path}: masks have shape {a.shape}; expected [T, H, W]")
         return a > (0.5 if a.dtype.kind == "f" else 0)
     if path.is_dir():
-        files = image_files(path)
+        stride, length = selection
+        files = image_files(path)[::stride]
+        files = files[:length] if length > 0 else files
         check_images(files, allow_corrupt)
         ims = [read_image(p, cv2.IMREAD_GRAYSCALE) for p in files]
     else:
-        video = VideoFileSource(path, allow_short=allow_short)
+        video = VideoFileSource(path, *selection, allow_short=allow_short)
         video.count()  # the header check
         ims = [cv2.cvtColor(f, cv2.COLOR_RGB2GRAY) for f in video.uint8_frames()]
     shapes = {im.shape for im in ims}

@@ -21,7 +21,7 @@ import numpy as np
 
 from ..export.npz import iter_npz_rows, read_npz_header
 from ..export.ply import read_ply, read_ply_header
-from ..export.prediction import PredictionError
+from ..export.prediction import PredictionError, frame_selection
 from ..export.prediction import _intrinsics as npz_intrinsics
 from ..media.frames import FrameSource, open_source
 from .scene import FrameClouds, PoseScene, depth_colors, even_subset, relative_jump, thumbnail, thumbnail_size
@@ -87,11 +87,16 @@ def _result_intrinsics(path: Path, T: int, H: int, W: int) -> np.ndarray | None:
     return K if (K[:, :2] > 0).all() else None
 
 
-def _check_video(path: Path, T: int, H: int, W: int, flag: str = "--video") -> FrameSource:
-    source = open_source(path)  # InputError (a ValueError) names the file
+def _check_video(path: Path, T: int, H: int, W: int, flag: str = "--video",
+                 selection: tuple[int, int] = (1, -1)) -> FrameSource:
+    """The frames of ``path`` the result holds: ``selection = (process_stride, process_length)`` of
+    :func:`~gcrafter.export.frame_selection`."""
+    source = open_source(path, *selection)  # InputError (a ValueError) names the file
     n = source.count()
     if n != T:
-        raise ValueError(f"{flag} {path}: {n} frames, but the result has {T}")
+        s, n_max = selection
+        kept = "" if selection == (1, -1) else f" (with the result's --process-stride {s} --process-length {n_max})"
+        raise ValueError(f"{flag} {path}: {n} frames{kept}, but the result has {T}")
     h, w = source.height, source.width
     if (h, w) != (H, W) and abs(w / h - W / H) > 0.01 * W / H:
         raise ValueError(f"{flag} {path}: frames are {w}x{h}, the point map {W}x{H} (aspect ratios differ)")
@@ -141,7 +146,7 @@ def check_inputs(result: str | Path, video: str | Path | None = None, poses: str
         K = _check_poses(poses, T, H, W)
     source = None
     if video is not None:
-        source = _check_video(Path(video), T, H, W)
+        source = _check_video(Path(video), T, H, W, selection=frame_selection(result))
     elif poses is not None and (poses / "images").is_dir():
         source = _check_video(poses / "images", T, H, W, flag="--poses")
         log.info("colours from %s", poses / "images")
