@@ -9,7 +9,8 @@ whose loading fails (any exception, e.g.
 :class:`CorruptFrame`) or that has no valid depth pixel is skipped, logged and counted by reason; its clip
 is split at the gap, so no sample is ever written broken. A shard is written under a temporary name and
 renamed when complete; a sidecar ``.build/<shard>.json`` records its fingerprint and hash, so a rerun
-skips shards that are complete and verified and rebuilds the rest, giving the same bytes.
+skips shards that are complete and verified and rebuilds the rest, giving the same bytes (with
+``retry_skipped``, a shard that skipped frames is rebuilt too, so files repaired since are picked up).
 """
 
 from __future__ import annotations
@@ -54,6 +55,7 @@ class BuildOptions:
     shard_frames: int = 1000
     workers: int = 1
     progress: bool = True
+    retry_skipped: bool = False  # rebuild complete shards that skipped frames (their files repaired since)
 
     def validate(self) -> None:
         if not 1 <= self.clip_len <= 1000:
@@ -245,8 +247,12 @@ def _sidecar(path: Path) -> Path:
     return path.parent / ".build" / (path.name + ".json")
 
 
-def _is_complete(path: Path, fingerprint: str) -> dict | None:
-    """The sidecar of a finished, verified shard whose fingerprint matches; None otherwise."""
+def _is_complete(path: Path, fingerprint: str, listed: dict | None = None, retry_skipped: bool = False) -> dict | None:
+    """The sidecar of a finished, verified shard whose fingerprint matches; None otherwise (rebuild it).
+
+    Verified: the file has the sidecar's size and SHA-256, or those of ``listed``, its record in the current
+    manifest (a shard that ``data_prep prior`` rewrote with prior members, kept as it is). ``retry_skipped``:
+    a shard that skipped frames is not complete (rebuilt, so files repaired since are picked up)."""
     side = _sidecar(path)
     if not side.exists():
         return None
@@ -258,8 +264,19 @@ def _is_complete(path: Path, fingerprint: str) -> dict | None:
         return None
     record = info.get("record")
     if record is None:
-        return info if not path.exists() else None
-    if not path.exists() or path.stat().st_size != record["bytes"] or sha256_file(path) != record["sha256"]:
+        return info if not path.exists() and not (retry_skipped and info.get("skipped")) else None
+    if not path.exists():
+        return None
+    size = path.stat().st_size
+    sha = sha256_file(path) if size in (record["bytes"], (listed or {}).get("bytes")) else None
+    if sha is None:
+        return None
+    if (size, sha) == (record["bytes"], record["sha256"]):
+        if retry_skipped and info.get("skipped"):
+            return None
+    elif listed and (size, sha) == (listed.get("bytes"), listed.get("sha256")):
+        info = {**info, "record": {k: listed[k] for k in ("name", "samples", "frames", "bytes", "sha256")}}
+    else:
         return None
     if not index_path(path).exists():  # a shard built before member indexes: index it, keep it
         write_index(path)
@@ -348,7 +365,7 @@ def _run_pool(reader: Reader, tasks: list[tuple], opts: BuildOptions, bar: tqdm)
 
 def _cleanup(dataset_dir: Path, split: str, keep: set[str]) -> None:
     """Remove temporaries of interrupted runs and shards of this split that the current plan does not have."""
-    for tmp in dataset_dir.glob(".*.tmp-*"):
+    for tmp in [*dataset_dir.glob(".*.tmp-*"), *dataset_dir.glob(".build/.*.tmp-*")]:
         tmp.unlink(missing_ok=True)
     for tar in dataset_dir.glob(f"{split}-*.tar"):
         if re.fullmatch(rf"{re.escape(split)}-\d{{6}}\.tar", tar.name) and tar.name not in keep:
@@ -372,6 +389,10 @@ def build(reader: Reader, out_root: str | Path, opts: BuildOptions) -> BuildResu
     shards = plan_shards(clips, opts.shard_frames)
     dataset_dir = Path(out_root) / reader.name
     dataset_dir.mkdir(parents=True, exist_ok=True)
+    old = read_manifest(dataset_dir)  # checked before the work, not after it (a damaged one is a ValueError)
+    if old is not None and old.get("dataset") not in (None, reader.name):
+        raise ValueError(f"{dataset_dir / 'manifest.json'} belongs to dataset {old.get('dataset')!r}, not {reader.name!r}")
+    listed = {r["name"]: r for r in (old or {}).get("shards", []) if r.get("split") == opts.split}
     args = build_args(reader, opts)
     names = [f"{opts.split}-{i:06d}.tar" for i in range(len(shards))]
     _cleanup(dataset_dir, opts.split, set(names))
@@ -381,7 +402,7 @@ def build(reader: Reader, out_root: str | Path, opts: BuildOptions) -> BuildResu
     for name, shard_clips in zip(names, shards):
         path = dataset_dir / name
         fp = shard_fingerprint(args, shard_clips)
-        info = _is_complete(path, fp)
+        info = _is_complete(path, fp, listed.get(name), opts.retry_skipped)
         if info is not None:
             results[name] = ShardResult(name, info["record"], info.get("skipped", {}), info.get("examples", {}), True)
         else:
@@ -411,12 +432,13 @@ def build(reader: Reader, out_root: str | Path, opts: BuildOptions) -> BuildResu
     examples = {k: v[:MAX_EXAMPLES] for k, v in sorted(examples.items())}
     records = [r.record for r in ordered if r.record is not None]
     skipped_inputs = [{"input": what, "reason": why} for what, why in reader.skipped]
-    old = read_manifest(dataset_dir)
-    if old is not None and old.get("dataset") not in (None, reader.name):
-        raise ValueError(f"{dataset_dir / 'manifest.json'} belongs to dataset {old.get('dataset')!r}, not {reader.name!r}")
     manifest = write_manifest(
         dataset_dir, dataset=reader.name, split=opts.split, build_args=args, shards=records, skipped=dict(skipped),
         skipped_examples=examples, skipped_inputs=skipped_inputs, video=bool(reader.video),
         metric=bool(reader.metric), height=opts.height, width=opts.width,
+        prior=(old or {}).get("prior") if not tasks else None,
     )
+    if tasks and old and old.get("prior"):
+        log.warning("%s: %d shards rebuilt without the priors that `data_prep prior` stored; rerun it",
+                    reader.name, len(tasks))
     return BuildResult(manifest, built=len(tasks), reused=reused, skipped=dict(skipped), skipped_inputs=skipped_inputs)

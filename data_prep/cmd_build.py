@@ -8,6 +8,7 @@ clips of at most --clip-len frames. Reruns skip shards that are complete and ver
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 import sys
 from pathlib import Path
@@ -32,6 +33,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--root", required=True, type=Path, help="the dataset's raw folder as distributed")
     parser.add_argument("--split", default="train", help="split to build (default train)")
     parser.add_argument("--clip-len", type=int, default=150, help="max frames per clip (default 150)")
+    parser.add_argument("--retry-skipped", action="store_true",
+                        help="rebuild the shards that skipped frames last time (after repairing their files)")
     parser.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
                         help="reader option (repeatable; VALUE parsed as JSON when it can be, e.g. "
                              "--option baseline=0.065)")
@@ -76,12 +79,25 @@ def options_from_args(args: argparse.Namespace, **extra) -> BuildOptions:
     return BuildOptions(split=extra.get("split", getattr(args, "split", "train")),
                         clip_len=extra.get("clip_len", getattr(args, "clip_len", 150)), height=args.height,
                         width=args.width, shard_frames=args.shard_frames, workers=args.workers,
-                        progress=not args.no_progress)
+                        progress=not args.no_progress, retry_skipped=getattr(args, "retry_skipped", False))
+
+
+def check_option_names(cls: type, options: dict) -> None:
+    """``ValueError`` naming an ``--option`` KEY that ``cls.__init__`` does not take, and the ones it does."""
+    params = inspect.signature(cls.__init__).parameters
+    known = [n for n, p in params.items()
+             if n not in ("self", "root", "split") and p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
+    unknown = sorted(set(options) - set(known))
+    if unknown and not any(p.kind is p.VAR_KEYWORD for p in params.values()):
+        raise ValueError(f"--option {unknown[0]}=...: not an option of this reader; expected one of: "
+                         f"{', '.join(known) or '(none)'}")
 
 
 def run(args: argparse.Namespace) -> int:
     try:
-        reader = get_reader(args.dataset)(args.root, split=args.split, **parse_options(args.option))
+        cls, options = get_reader(args.dataset), parse_options(args.option)
+        check_option_names(cls, options)
+        reader = cls(args.root, split=args.split, **options)
     except (ValueError, TypeError, ImportError) as exc:
         print(f"error: {args.dataset}: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
@@ -93,6 +109,9 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"error: {args.dataset}: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
+    except OSError as exc:  # a folder that cannot be listed, a full disk: one line naming the path, no traceback
+        print(f"error: {args.dataset}: {exc}", file=sys.stderr)
+        return 1
     print_summary(result, Path(args.out) / reader.name)
     if result.manifest["splits"][args.split]["totals"]["frames"] == 0:
         print(f"error: no frame of {args.dataset}/{args.split} could be written", file=sys.stderr)

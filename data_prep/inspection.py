@@ -142,7 +142,12 @@ def inspect_dataset(folder: str | Path, keep_samples: int = 4, verify: bool = Fa
     samples spread over the shards whose first frame decodes (for the contact sheet). ``verify``: also read
     and decode every member."""
     folder = Path(folder)
-    stats = DatasetStats(folder.name, manifest=read_manifest(folder))
+    stats = DatasetStats(folder.name)
+    try:
+        stats.manifest = read_manifest(folder)
+    except ValueError as exc:  # a damaged manifest.json is named; the shards are still read
+        stats.broken["manifest"] += 1
+        stats.unreadable.append(str(exc))
     shards = sorted(folder.glob("*.tar"))
     per_shard = max(1, math.ceil(keep_samples / max(len(shards), 1)))
     kept: list[dict] = []

@@ -15,9 +15,11 @@ import torch
 from gcrafter.geometry.points import disparity_to_depth, ray_distance_to_depth
 
 from .base import CorruptFrame
+from .io import imread
 
 __all__ = [
     "as_bool",
+    "check_principal_point",
     "disparity_to_z",
     "numbered_files",
     "ray_to_z",
@@ -69,10 +71,21 @@ def read_numbers(path: Path) -> list[list[float]]:
 
 def read_label_png(path: Path) -> np.ndarray:
     """An 8/16-bit label or mask PNG as stored (``[H, W]``, or ``[H, W, C]`` in cv2's B, G, R order)."""
-    arr = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    arr = imread(path, cv2.IMREAD_UNCHANGED)
     if arr is None:
         raise CorruptFrame(f"{path}: cannot decode PNG")
     return arr
+
+
+def check_principal_point(K, shape, what: str, tol: float = 0.1) -> None:
+    """:class:`CorruptFrame` when ``K``'s principal point, read from a file in pixels of the dataset's native
+    resolution, lies more than ``tol`` of the image size from the centre of a frame of ``shape`` ``[H, W, ...]``:
+    the frame has another resolution than the intrinsics (a resized or replaced file)."""
+    h, w = shape[:2]
+    cx, cy = float(K[2]), float(K[3])
+    if abs(cx - w / 2) > tol * w or abs(cy - h / 2) > tol * h:
+        raise CorruptFrame(f"{what}: principal point ({cx:g}, {cy:g}) does not fit a {w}x{h} frame (expected "
+                           f"within {tol:.0%} of ({w / 2:g}, {h / 2:g})); the frame has another resolution")
 
 
 def ray_to_z(distance: np.ndarray, K: np.ndarray) -> np.ndarray:

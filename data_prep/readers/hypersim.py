@@ -53,6 +53,7 @@ from .io import read_rgb
 
 log = logging.getLogger(__name__)
 _FRAME = re.compile(r"^frame\.(\d+)\.depth_meters\.hdf5$")
+_COLOUR_FRAME = re.compile(r"^frame\.(\d+)\.(?:color\.hdf5|tonemap\.jpg)$")
 _CAM = re.compile(r"^scene_(cam_\d+)_geometry_hdf5$")
 _SPLIT_ALIASES = {"valid": "val"}
 TILT_SHIFT_MODES = ("exact", "skip", "centred")
@@ -190,7 +191,12 @@ class HypersimReader(Reader):
             cams = sorted(m.group(1) for p in (scene / "images").iterdir() if (m := _CAM.match(p.name)))
             for cam in cams:
                 geo = scene / "images" / f"scene_{cam}_geometry_hdf5"
-                ids = sorted(int(m.group(1)) for p in geo.iterdir() if (m := _FRAME.match(p.name)))
+                found = {int(m.group(1)) for p in geo.iterdir() if (m := _FRAME.match(p.name))}
+                for sub in ("final_hdf5", "final_preview"):  # a colour frame without its depth file is a
+                    folder = scene / "images" / f"scene_{cam}_{sub}"  # CorruptFrame when loaded, not unlisted
+                    if folder.is_dir():
+                        found |= {int(m.group(1)) for p in folder.iterdir() if (m := _COLOUR_FRAME.match(p.name))}
+                ids = sorted(found)
                 if split is not None:
                     allowed = split.get((scene.name, cam), set())
                     ids = [i for i in ids if i in allowed]

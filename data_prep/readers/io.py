@@ -20,11 +20,14 @@ import cv2
 import numpy as np
 import OpenEXR
 
+from gcrafter.media.integrity import check_image_bytes, image_format
+
 from .base import CorruptFrame
 
 __all__ = [
     "decode_rgb",
     "exr_channel_names",
+    "imread",
     "read_exr",
     "read_png_float16",
     "read_png_uint16",
@@ -115,9 +118,26 @@ def write_exr(path: str | Path, array: np.ndarray, channel_names: Sequence[str],
     OpenEXR.File(header, chans).write(str(path))
 
 
+def _decode(data: bytes, flags: int, what) -> np.ndarray | None:
+    """``cv2.imdecode`` of complete image bytes. A cut or damaged JPEG/PNG raises :class:`CorruptFrame` naming
+    ``what``: libjpeg decodes a truncated JPEG with grey rows and only warns (:mod:`gcrafter.media.integrity`)."""
+    if image_format(data) in ("jpeg", "png") and (reason := check_image_bytes(data)) is not None:
+        raise CorruptFrame(f"{what}: corrupt image ({reason})")
+    return cv2.imdecode(np.frombuffer(data, np.uint8), flags) if data else None
+
+
+def imread(path: str | Path, flags: int) -> np.ndarray | None:
+    """``cv2.imread`` that refuses incomplete files (see :func:`_decode`); None where OpenCV cannot decode."""
+    try:
+        data = Path(path).read_bytes()
+    except OSError as e:
+        raise CorruptFrame(f"{path}: cannot read ({e.strerror or e})") from e
+    return _decode(data, flags, path)
+
+
 def read_png_uint16(path: str | Path) -> np.ndarray:
     """A 16-bit PNG as uint16 ``[H, W]`` (or ``[H, W, C]``, channels R, G, B[, A]); CorruptFrame otherwise."""
-    arr = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    arr = imread(path, cv2.IMREAD_UNCHANGED)
     if arr is None:
         raise CorruptFrame(f"{path}: cannot decode PNG")
     if arr.dtype != np.uint16:
@@ -150,7 +170,7 @@ def decode_rgb(buffer: bytes | np.ndarray, what: str) -> np.ndarray:
     else:  # bytes, or an HDF5 opaque / bytes scalar read as np.void / np.bytes_
         raw = buffer.tobytes() if isinstance(buffer, (np.ndarray, np.generic)) else bytes(buffer)
         buf = np.frombuffer(raw, dtype=np.uint8)
-    img = cv2.imdecode(buf, cv2.IMREAD_COLOR) if buf.size else None
+    img = _decode(buf.tobytes(), cv2.IMREAD_COLOR, what)
     if img is None:
         raise CorruptFrame(f"{what}: cannot decode image bytes")
     return np.ascontiguousarray(img[..., ::-1])  # BGR -> RGB
@@ -158,7 +178,7 @@ def decode_rgb(buffer: bytes | np.ndarray, what: str) -> np.ndarray:
 
 def read_rgb(path: str | Path) -> np.ndarray:
     """An 8-bit image file (PNG, JPEG...) as uint8 RGB ``[H, W, 3]``; CorruptFrame naming the path otherwise."""
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    img = imread(path, cv2.IMREAD_COLOR)
     if img is None:
         raise CorruptFrame(f"{path}: cannot decode image")
     return np.ascontiguousarray(img[..., ::-1])  # BGR -> RGB

@@ -99,7 +99,12 @@ class KenBurns3DReader(Reader):
                         ids.append(f"{sample}-{v}")
                     else:
                         self.skip_input(scene / f"{sample}-{v}-image.png", "view image missing")
-            if not metas:
+            named = {m.name[: -len("-meta.json")] for m in metas}
+            orphans = sorted({p.name.rsplit("-", 2)[0] for p in scene.glob("*-image.png")
+                              if p.name.rsplit("-", 2)[1] in self.views} - named)
+            for sample in orphans:  # images without the meta.json that holds their fltFov
+                self.skip_input(scene / f"{sample}-meta.json", "meta.json missing for its view images")
+            if not metas and not orphans:
                 self.skip_input(scene, "no <sample>-meta.json")
             if ids:
                 seqs.append(SequenceRef(name=safe_name(scene.name), frame_ids=ids, video=False, extra={"dir": scene.name}))

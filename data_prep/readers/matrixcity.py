@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .base import CorruptFrame, LayoutError, RawFrame, Reader, SequenceRef, safe_name
+from .base import CorruptFrame, RawFrame, Reader, SequenceRef, safe_name
 from .io import read_exr, read_rgb
 
 CITIES = ("big_city", "small_city")
@@ -109,8 +109,9 @@ class MatrixCityReader(Reader):
                     meta = json.loads(tf.read_text())
                 except FileNotFoundError as e:
                     raise self.layout_error(tf) from e
-                except ValueError as e:
-                    raise LayoutError(f"{tf}: not valid JSON ({e})") from e
+                except (OSError, ValueError) as e:  # one damaged block must not stop the other blocks
+                    self.skip_input(tf, f"unreadable transforms JSON ({e})")
+                    continue
                 cam = {k: meta[k] for k in ("camera_angle_x", "fl_x", "fl_y", "cx", "cy", "w", "h") if k in meta}
                 stems.sort(key=int)
                 extra = {

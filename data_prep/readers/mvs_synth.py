@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from .base import CorruptFrame, RawFrame, Reader, SequenceRef, safe_name
-from .files import as_bool, numbered_files, read_json, subfolders
+from .files import as_bool, check_principal_point, numbered_files, read_json, subfolders
 from .io import read_exr, read_rgb
 
 
@@ -79,7 +79,9 @@ class MVSSynthReader(Reader):
                 self.skip_input(d / "images", "no NNNN.png frame")
             else:
                 digits = len(next(iter(frames.values()))) - len(".png")
-                seqs.append(SequenceRef(safe_name(d.name), list(frames), True, {"dir": str(d), "digits": digits}))
+                # ids with an image or a depth file: an image missing beside its depth is a counted CorruptFrame
+                ids = sorted({*frames, *numbered_files(d / "depths", r"(\d+)\.exr")})
+                seqs.append(SequenceRef(safe_name(d.name), ids, True, {"dir": str(d), "digits": digits}))
         return seqs
 
     def load_frame(self, seq: SequenceRef, frame_id) -> RawFrame:
@@ -96,6 +98,7 @@ class MVSSynthReader(Reader):
             K = np.array([meta["f_x"], meta["f_y"], meta["c_x"], meta["c_y"]], dtype=np.float64)
         except (KeyError, TypeError, ValueError) as e:
             raise CorruptFrame(f"{meta_path}: expected keys f_x, f_y, c_x, c_y ({e})") from e
+        check_principal_point(K, rgb.shape, f"{d / 'images' / f'{num}.png'} (K of {meta_path})")
         mask = np.isfinite(raw) & (raw > 0)
         depth = np.where(mask, raw, 0.0).astype(np.float32) * np.float32(self.scale)  # [H, W]
         if self.max_depth is not None:

@@ -24,7 +24,15 @@ import h5py
 import numpy as np
 
 from .base import CorruptFrame, RawFrame, Reader, SequenceRef, safe_name
-from .files import as_bool, disparity_to_z, numbered_files, read_label_png, read_numbers, subfolders
+from .files import (
+    as_bool,
+    check_principal_point,
+    disparity_to_z,
+    numbered_files,
+    read_label_png,
+    read_numbers,
+    subfolders,
+)
 from .io import read_rgb
 
 _FRAME = r"frame_left_(\d+)\.png"
@@ -70,7 +78,8 @@ class SpringReader(Reader):
                 self.skip_input(d / "frame_left", "no frame_left_NNNN.png frame")
             else:
                 width = len(next(iter(frames.values()))) - len("frame_left_.png")  # digits, e.g. 4
-                seqs.append(SequenceRef(safe_name(d.name), list(frames), True, {"dir": str(d), "digits": width}))
+                ids = sorted({*frames, *numbered_files(d / "disp1_left", r"disp1_left_(\d+)\.dsp5")})
+                seqs.append(SequenceRef(safe_name(d.name), ids, True, {"dir": str(d), "digits": width}))
         return seqs
 
     def _K(self, d: Path, frame_id: int) -> np.ndarray:
@@ -90,6 +99,7 @@ class SpringReader(Reader):
         disp_path = d / "disp1_left" / f"disp1_left_{num}.dsp5"
         disp = _fit(_read_disparity(disp_path), h, w, str(disp_path), False)  # [H, W]
         K = self._K(d, int(frame_id))
+        check_principal_point(K, rgb.shape, f"{d / 'frame_left'}/frame_left_{num}.png (K of {d / 'cam_data'}/intrinsics.txt)")
         depth = disparity_to_z(disp, K[0], self.baseline)  # [H, W]
         mask = np.isfinite(disp) & (disp > 0)
         if self.use_skymap:

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from .base import CorruptFrame, RawFrame, Reader, SequenceRef, safe_name
-from .files import numbered_files, read_numbers
+from .files import check_principal_point, numbered_files, read_numbers
 from .io import read_png_uint16, read_rgb
 
 
@@ -69,7 +69,8 @@ class SynthiaReader(Reader):
                 else:
                     digits = len(next(iter(frames.values()))) - len(".png")
                     extra = {"dir": str(d), "camera": f"{self.stereo}/{omni}", "digits": digits}
-                    seqs.append(SequenceRef(safe_name(f"{d.name}/{self.stereo}/{omni}"), list(frames), True, extra))
+                    ids = sorted({*frames, *numbered_files(d / "Depth" / self.stereo / omni, r"(\d+)\.png")})
+                    seqs.append(SequenceRef(safe_name(f"{d.name}/{self.stereo}/{omni}"), ids, True, extra))
         return seqs
 
     def _K(self, d: Path) -> np.ndarray:
@@ -92,7 +93,9 @@ class SynthiaReader(Reader):
             raw = raw[..., 0]  # [H, W]; the 3 channels are identical
         mask = (raw > 0) & (raw < self.invalid_raw)
         depth = raw.astype(np.float32) / 100.0  # [H, W] metres
-        return RawFrame(rgb, depth, mask, self._K(d).copy(), frame_id)
+        K = self._K(d).copy()
+        check_principal_point(K, rgb.shape, f"{d / 'RGB' / seq.extra['camera'] / name} (K of {d}/CameraParams/intrinsics.txt)")
+        return RawFrame(rgb, depth, mask, K, frame_id)
 
 
 READER = SynthiaReader

@@ -53,7 +53,11 @@ class TartanAirReader(Reader):
         if self.root.is_dir():
             for level in self.levels:
                 for pattern in (f"*/{level}/*", f"*/*/{level}/*", f"{level}/*"):
-                    found.update(p for p in self.root.glob(pattern) if (p / f"image_{self.camera}").is_dir())
+                    for p in self.root.glob(pattern):
+                        parts = p.relative_to(self.root).parts
+                        # <env>/<env>/ only when doubled by unzipping: a parent of the dataset is not a root
+                        if (p / f"image_{self.camera}").is_dir() and (len(parts) != 4 or parts[0] == parts[1]):
+                            found.add(p)
         return sorted(found, key=lambda p: p.relative_to(self.root).as_posix())
 
     def check_layout(self) -> None:
@@ -76,7 +80,8 @@ class TartanAirReader(Reader):
             else:
                 digits = len(next(iter(frames.values()))) - len(f"_{c}.png")
                 name = t.relative_to(self.root).as_posix()
-                seqs.append(SequenceRef(safe_name(name), list(frames), True, {"dir": str(t), "digits": digits}))
+                ids = sorted({*frames, *numbered_files(t / f"depth_{c}", rf"(\d+)_{c}_depth\.npy")})
+                seqs.append(SequenceRef(safe_name(name), ids, True, {"dir": str(t), "digits": digits}))
         return seqs
 
     def load_frame(self, seq: SequenceRef, frame_id) -> RawFrame:
@@ -89,7 +94,7 @@ class TartanAirReader(Reader):
         depth_path = t / f"depth_{c}" / f"{num}_{c}_depth.npy"
         try:
             depth = np.load(depth_path).astype(np.float32)  # [H, W] metres
-        except (OSError, ValueError) as e:
+        except (OSError, ValueError, EOFError) as e:  # EOFError: an empty file
             raise CorruptFrame(f"{depth_path}: cannot read .npy ({e})") from e
         if depth.ndim != 2:
             raise CorruptFrame(f"{depth_path}: depth has shape {depth.shape}, expected [H, W]")

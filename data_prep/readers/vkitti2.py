@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from .base import CorruptFrame, RawFrame, Reader, SequenceRef, option_names, safe_name
-from .files import numbered_files
+from .files import check_principal_point, numbered_files
 from .io import read_png_uint16, read_rgb
 
 _COLUMNS = ("frame", "cameraID", "K[0,0]", "K[1,1]", "K[0,2]", "K[1,2]")
@@ -112,7 +112,8 @@ class VKITTI2Reader(Reader):
     def load_frame(self, seq: SequenceRef, frame_id) -> RawFrame:
         rel, cam = seq.extra["rel"], seq.extra["camera"]
         num = f"{int(frame_id):0{seq.extra['digits']}d}"
-        rgb = read_rgb(self._find(f"{rel}/frames/rgb/{cam}/rgb_{num}.jpg"))
+        rgb_path = self._find(f"{rel}/frames/rgb/{cam}/rgb_{num}.jpg")
+        rgb = read_rgb(rgb_path)
         raw = read_png_uint16(self._find(f"{rel}/frames/depth/{cam}/depth_{num}.png"))
         if raw.ndim == 3:
             raw = raw[..., 0]  # [H, W]
@@ -121,6 +122,7 @@ class VKITTI2Reader(Reader):
         K = self._table(path).get((int(frame_id), cam_id))
         if K is None:
             raise CorruptFrame(f"{path}: no row for frame {frame_id}, camera {cam_id}")
+        check_principal_point(K, rgb.shape, f"{rgb_path} (K of {path})")
         mask = (raw > 0) & (raw <= self.far_raw)
         depth = raw.astype(np.float32) / 100.0  # [H, W] metres
         return RawFrame(rgb, depth, mask, K.copy(), frame_id)

@@ -63,7 +63,7 @@ def read_manifest(dataset_dir: str | Path) -> dict | None:
     try:
         return json.loads(path.read_text())
     except ValueError as exc:
-        raise ValueError(f"{path}: not valid JSON ({exc})") from exc
+        raise ValueError(f"{path}: not valid JSON ({exc}); remove it (a build rewrites it)") from exc
 
 
 def write_manifest(
@@ -80,8 +80,10 @@ def write_manifest(
     metric: bool,
     height: int,
     width: int,
+    prior: dict | None = None,
 ) -> dict:
-    """Write (merging other splits already in the folder) and return the manifest."""
+    """Write (merging other splits already in the folder) and return the manifest; ``prior`` is the section
+    ``data_prep prior`` wrote, kept when no shard was rebuilt."""
     dataset_dir = Path(dataset_dir)
     old = read_manifest(dataset_dir) or {}
     splits = {k: v for k, v in old.get("splits", {}).items() if k != split}
@@ -113,6 +115,8 @@ def write_manifest(
         "skipped": {"total": sum(reasons.values()), "reasons": dict(sorted(reasons.items()))},
         "splits": dict(sorted(splits.items())),
     }
+    if prior:
+        manifest["prior"] = prior
     dataset_dir.mkdir(parents=True, exist_ok=True)
     write_json_atomic(dataset_dir / MANIFEST, manifest)
     return manifest
