@@ -135,7 +135,9 @@ def _indexed_samples(stream, url: str) -> tuple[list, dict[str, str] | None] | N
     size = os.fstat(stream.fileno()).st_size
     if index.get("schema") != INDEX_SCHEMA or index.get("bytes") != size:
         raise CorruptMember(f"{path}: index (schema {index.get('schema')}, {index.get('bytes')} bytes) does not "
-                            f"describe {url} ({size} bytes); rewrite it with python -m data_prep index")
+                            f"describe {url} ({size} bytes): a shard cut short is rebuilt with python -m data_prep build "
+                            "(the same command; complete shards are kept), an intact one re-indexed with "
+                            "python -m data_prep index")
     return index["samples"], (index.get("incomplete", {}) if index.get("images") == "checked" else None)
 
 
