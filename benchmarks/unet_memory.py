@@ -105,9 +105,16 @@ def run_config(T: int, checkpointing: bool, args) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def line_fit_r2(xs: list[float], ys: list[float]) -> float:
+def _rounded(v: float | None) -> float | None:
+    return None if v is None else round(v, 4)
+
+
+def line_fit_r2(xs: list[float], ys: list[float]) -> float | None:
+    """R^2 of the least-squares line through ``(xs, ys)``; None for fewer than two distinct ``xs``."""
     mx, my = statistics.fmean(xs), statistics.fmean(ys)
     sxx = sum((x - mx) ** 2 for x in xs)
+    if sxx == 0:
+        return None
     b = sum((x - mx) * (y - my) for x, y in zip(xs, ys)) / sxx
     a = my - b * mx
     ss_res = sum((y - a - b * x) ** 2 for x, y in zip(xs, ys))
@@ -155,8 +162,8 @@ def main() -> None:
         "ckpt_memory_ratio": round(p_ckpt["peak_mb"] / p_plain["peak_mb"], 3),
         f"step_s_T{Tmax}": round(p_plain["step_s"], 2),
         f"step_s_T{Tmax}_ckpt": round(p_ckpt["step_s"], 2),
-        "linear_r2": round(line_fit_r2([r["T"] for r in plain], [r["peak_mb"] for r in plain]), 4),
-        "linear_r2_ckpt": round(line_fit_r2([r["T"] for r in ckpt], [r["peak_mb"] for r in ckpt]), 4),
+        "linear_r2": _rounded(line_fit_r2([r["T"] for r in plain], [r["peak_mb"] for r in plain])),
+        "linear_r2_ckpt": _rounded(line_fit_r2([r["T"] for r in ckpt], [r["peak_mb"] for r in ckpt])),
     }
     if len(args.frames) >= 3:
         t0, t1, t2 = sorted(args.frames)[:3]

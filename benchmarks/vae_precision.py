@@ -28,7 +28,7 @@ sys.path.insert(0, str(ROOT))
 from gcrafter.data.targets import make_targets  # noqa: E402
 from gcrafter.models import PointMapVAE, load_svd_vae  # noqa: E402
 from gcrafter.models.pmap_decoder import PMapTemporalDecoder  # noqa: E402
-from gcrafter.models.svd_vae import TINY_SVD_VAE_CONFIG  # noqa: E402
+from gcrafter.models.tiny import TINY_SVD_VAE  # noqa: E402
 from tests.vae_fixtures import TINY_PMAP_VAE, compact_batch  # noqa: E402
 
 
@@ -77,7 +77,7 @@ def main(argv: list[str] | None = None) -> dict:
     args = ap.parse_args(argv)
     device = torch.device(args.device)
     torch.manual_seed(0)
-    svd_vae = load_svd_vae(svd_dir=None, tiny_config=dict(TINY_SVD_VAE_CONFIG)).to(device).eval()
+    svd_vae = load_svd_vae(svd_dir=None, tiny_config=dict(TINY_SVD_VAE)).to(device).eval()
     if args.vae is not None:
         vae = PointMapVAE.from_pretrained(args.vae / "point_map_vae")
     else:

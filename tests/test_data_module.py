@@ -5,7 +5,9 @@ from __future__ import annotations
 import functools
 import json
 import logging
+import multiprocessing as mp
 
+import lightning as L
 import numpy as np
 import pytest
 import torch
@@ -437,3 +439,26 @@ def test_clip_mode_leaves_out_image_datasets_by_manifest_or_meta(tmp_path, manif
     dm = _dm(tmp_path / "shards", datasets={"fake": 1.0, "stills": 1.0}, num_frames=(2, 2))
     dm.setup("fit")
     assert [s.name for s in dm.train_sources] == ["fake"]
+
+
+class _Probe(L.LightningModule):
+    """Takes the batches, trains one number."""
+
+    def __init__(self):
+        super().__init__()
+        self.w = torch.nn.Parameter(torch.zeros(()))
+
+    def training_step(self, batch, batch_idx):
+        return (self.w - 1) ** 2
+
+    def configure_optimizers(self):
+        return torch.optim.SGD(self.parameters(), lr=0.1)
+
+
+def test_persistent_workers_stop_when_the_fit_ends(shards):
+    dm = _dm(shards, num_workers=1, epoch_batches=2, persistent_workers=True)
+    trainer = L.Trainer(max_steps=3, accelerator="cpu", logger=False, enable_checkpointing=False,
+                        enable_progress_bar=False, enable_model_summary=False, limit_val_batches=0)
+    trainer.fit(_Probe(), datamodule=dm)  # 2 epochs: the persistent worker serves both
+    assert trainer.global_step == 3
+    assert mp.active_children() == []  # not left running for the next job of a multirun to fork

@@ -11,8 +11,9 @@ from __future__ import annotations
 __all__ = ["CPU_BF16_REASON", "resolve_precision", "uses_gpu"]
 
 CPU_BF16_REASON = (
-    "bf16 autocast on the CPU is not supported for training here: torch's CPU bf16 kernels abort the process "
-    "in the backward pass (docs/training_choices.md); use trainer.precision=32-true on the CPU, or bf16-mixed on a GPU"
+    "bf16 autocast on the CPU is not supported for training here: torch's CPU bf16 convolutions fall back to "
+    "reference kernels, too slow to train (docs/training_choices.md); use trainer.precision=32-true on the CPU, "
+    "or bf16-mixed on a GPU"
 )
 
 

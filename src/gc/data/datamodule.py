@@ -46,6 +46,17 @@ class _EpochLoader(wds.WebLoader):
         self.stream.epoch, self.stream.skip_batches, self.stream._iters = int(epoch), int(done), 0
         return super().__iter__()
 
+    def stop_workers(self) -> None:
+        """Shut down the persistent worker processes of the wrapped ``DataLoader`` now. Lightning does this at
+        the end of a fit for a ``DataLoader`` it is handed, not for one inside a ``wds.WebLoader``; left alive,
+        they outlive the run, and the next job of a Hydra multirun forks copies whose clean-up fails."""
+        for step in self.pipeline:
+            it = getattr(step, "_iterator", None) if isinstance(step, DataLoader) else None
+            if it is not None:
+                step._iterator = None
+                if hasattr(it, "_shutdown_workers"):  # a multi-process iterator
+                    it._shutdown_workers()
+
 
 def _as_is(batch):
     """The loader's ``collate_fn``: batches leave the stream complete (no per-key conversion walk)."""
@@ -166,6 +177,7 @@ class ShardDataModule(L.LightningDataModule):
                              f"ensure_synthetic_shards, _partial_: true in Hydra) or null, got {build_synthetic!r}")
         self.build_synthetic = build_synthetic
         self.persistent_workers, self.prefetch_factor = bool(persistent_workers), int(prefetch_factor)
+        self._train_loader: _EpochLoader | None = None
         self.pin_memory = torch.cuda.is_available() if pin_memory is None else bool(pin_memory)
         self.train_sources: list[Source] | None = None
         self.val_sources: list[Source] | None = None
@@ -242,7 +254,16 @@ class ShardDataModule(L.LightningDataModule):
         extra = {"persistent_workers": self.persistent_workers, "prefetch_factor": self.prefetch_factor} if workers else {}
         loader = _EpochLoader(self.train_stream(), self._training_position, batch_size=None, num_workers=workers,
                               pin_memory=self.pin_memory, collate_fn=_as_is, **extra)
+        if self._train_loader is not None:  # reloaded: the previous loader's workers go first
+            self._train_loader.stop_workers()
+        self._train_loader = loader
         return loader.with_epoch(self.epoch_batches).with_length(self.epoch_batches, silent=True)
+
+    def teardown(self, stage: str) -> None:
+        """End of a fit: the training loader's persistent workers stop with it (:meth:`_EpochLoader.stop_workers`)."""
+        if stage == "fit" and self._train_loader is not None:
+            self._train_loader.stop_workers()
+            self._train_loader = None
 
     def val_stream(self) -> ValStream:
         self.setup("validate")
