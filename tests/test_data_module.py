@@ -456,9 +456,10 @@ class _Probe(L.LightningModule):
 
 
 def test_persistent_workers_stop_when_the_fit_ends(shards):
+    before = set(mp.active_children())  # workers other tests' loaders still hold
     dm = _dm(shards, num_workers=1, epoch_batches=2, persistent_workers=True)
     trainer = L.Trainer(max_steps=3, accelerator="cpu", logger=False, enable_checkpointing=False,
                         enable_progress_bar=False, enable_model_summary=False, limit_val_batches=0)
     trainer.fit(_Probe(), datamodule=dm)  # 2 epochs: the persistent worker serves both
     assert trainer.global_step == 3
-    assert mp.active_children() == []  # not left running for the next job of a multirun to fork
+    assert set(mp.active_children()) <= before  # not left running for the next job of a multirun to fork

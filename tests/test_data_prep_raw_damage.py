@@ -18,7 +18,7 @@ from data_prep.readers import CorruptFrame, LayoutError, get_reader
 from data_prep.readers.io import decode_rgb, read_rgb
 from tests.data_fixtures import FakeReader, make_root
 from tests.reader_fixtures_3dkenburns_to_midair import write_hypersim, write_kenburns3d, write_matrixcity
-from tests.reader_fixtures_mvs_synth_to_vkitti2 import write_tartanair, write_vkitti2
+from tests.reader_fixtures_mvs_synth_to_vkitti2 import write_mvs_synth, write_tartanair, write_vkitti2
 
 OPTS = BuildOptions(height=16, width=32, progress=False)
 
@@ -161,13 +161,11 @@ def test_a_rerun_after_data_prep_prior_keeps_the_priors(tmp_path):
     with_prior = shard.read_bytes()
     res = build(get_reader("tartanair")(tmp_path / "raw"), tmp_path / "o",
                 BuildOptions(height=16, width=32, progress=False))
-    assert (res.built, res.reused) == (0, 1)  # it was rebuilt without its priors
+    assert (res.built, res.reused) == (0, 1)  # kept as `prior` rewrote it (it used to be rebuilt without priors)
     assert shard.read_bytes() == with_prior and res.manifest["prior"]["samples"] == 3
 
 
 def test_a_missing_image_beside_its_depth_is_counted_and_splits_the_clip(tmp_path):
-    from tests.reader_fixtures_mvs_synth_to_vkitti2 import write_mvs_synth
-
     write_mvs_synth(tmp_path / "raw")
     victim = tmp_path / "raw" / "GTAV_720/0000/images/0001.png"
     victim.unlink()
