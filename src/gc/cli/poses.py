@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 from gcrafter.cli.checks import add_input_flags, check_poses_args, report
-from gcrafter.export.prediction import frame_selection
+from gcrafter.export.prediction import frame_selection, frame_selection_text
 from gcrafter.poses.fusion import fuse_point_maps
 from gcrafter.poses.io import (
     load_frames,
@@ -113,8 +113,7 @@ def run(args: argparse.Namespace) -> dict:
         raise ValueError("VIDEO is required unless --tracks is given (the built-in tracker needs the frames)")
     frames = None
     selection = frame_selection(pred.path)  # the video's frames the prediction holds (gcrafter-infer's stride)
-    kept = "" if selection == (1, -1) else " (read with the prediction's --process-stride {} --process-length {})"
-    kept = kept.format(*selection)
+    kept = frame_selection_text(selection)
     if args.video is not None:
         frames = load_frames(args.video, args.allow_short_video, args.allow_corrupt_frames, selection)
         if len(frames) != T:

@@ -7,7 +7,14 @@ from .glb import GLTF_FROM_OPENCV, write_glb
 from .npz import StreamingNpzWriter, iter_npz_rows, npz_is_complete, read_npz_header
 from .ply import read_ply, read_ply_header, write_ply
 from .points import colors_to_uint8, valid_points
-from .prediction import PREDICTION_KINDS, Prediction, PredictionError, frame_selection, read_prediction
+from .prediction import (
+    PREDICTION_KINDS,
+    Prediction,
+    PredictionError,
+    frame_selection,
+    frame_selection_text,
+    read_prediction,
+)
 
 __all__ = [
     "GLTF_FROM_OPENCV",
@@ -19,6 +26,7 @@ __all__ = [
     "colors_to_uint8",
     "disparity_range",
     "frame_selection",
+    "frame_selection_text",
     "frustum_corners",
     "frustum_depth",
     "frustum_segments",

@@ -17,7 +17,14 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["PREDICTION_KINDS", "Prediction", "PredictionError", "frame_selection", "read_prediction"]
+__all__ = [
+    "PREDICTION_KINDS",
+    "Prediction",
+    "PredictionError",
+    "frame_selection",
+    "frame_selection_text",
+    "read_prediction",
+]
 
 PREDICTION_KINDS = ("point_map", "disparity", "depth")  # looked up in this order
 _LAYOUT = {"point_map": "[T, H, W, 3]", "disparity": "[T, H, W]", "depth": "[T, H, W]"}
@@ -70,6 +77,14 @@ def frame_selection(path: str | Path) -> tuple[int, int]:
         raise PredictionError(f"{path}: 'process_stride' {stride} / 'process_length' {length}; expected a stride "
                               ">= 1 and a length > 0 or -1")
     return stride, length
+
+
+def frame_selection_text(selection: tuple[int, int]) -> str:
+    """``" (read with --process-stride S --process-length N)"`` for a :func:`frame_selection` other than every
+    frame, ``""`` otherwise: for messages about a frame count."""
+    if tuple(selection) == (1, -1):
+        return ""
+    return " (read with --process-stride {} --process-length {})".format(*selection)
 
 
 def _intrinsics(z, key: str, T: int, H: int, W: int, path: Path) -> np.ndarray:

@@ -21,7 +21,7 @@ import numpy as np
 
 from ..export.npz import iter_npz_rows, read_npz_header
 from ..export.ply import read_ply, read_ply_header
-from ..export.prediction import PredictionError, frame_selection
+from ..export.prediction import PredictionError, frame_selection, frame_selection_text
 from ..export.prediction import _intrinsics as npz_intrinsics
 from ..media.frames import FrameSource, open_source
 from .scene import FrameClouds, PoseScene, depth_colors, even_subset, relative_jump, thumbnail, thumbnail_size
@@ -94,9 +94,7 @@ def _check_video(path: Path, T: int, H: int, W: int, flag: str = "--video",
     source = open_source(path, *selection)  # InputError (a ValueError) names the file
     n = source.count()
     if n != T:
-        s, n_max = selection
-        kept = "" if selection == (1, -1) else f" (with the result's --process-stride {s} --process-length {n_max})"
-        raise ValueError(f"{flag} {path}: {n} frames{kept}, but the result has {T}")
+        raise ValueError(f"{flag} {path}: {n} frames{frame_selection_text(selection)}, but the result has {T}")
     h, w = source.height, source.width
     if (h, w) != (H, W) and abs(w / h - W / H) > 0.01 * W / H:
         raise ValueError(f"{flag} {path}: frames are {w}x{h}, the point map {W}x{H} (aspect ratios differ)")
