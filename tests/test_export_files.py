@@ -178,7 +178,6 @@ def _decode(path):
 
 
 def test_disparity_video_is_h264_full_size_and_atomic(tmp_path):
-    pytest.importorskip("imageio_ffmpeg")
     for H, W in ((16, 24), (15, 23)):  # odd sizes: H.264 needs even ones, no pixel of the map may be lost
         v, u = torch.meshgrid(torch.arange(H), torch.arange(W), indexing="ij")
         z = (1.0 + (u + v) / (H + W)).expand(3, H, W) * torch.tensor([1.0, 1.2, 1.4])[:, None, None]  # smooth

@@ -9,8 +9,7 @@ released code turns the whole video NaN) and drawn black.
 
 The mp4 is H.264 (``libx264``, ``yuv420p``) through imageio-ffmpeg like the released app's ``imageio.mimsave``,
 so browsers and notebooks play it; an odd width or height gets one more column or row, a copy of the last
-(H.264 4:2:0 needs even sizes; the point-map pixels keep their place). Without imageio-ffmpeg it falls back
-to OpenCV's ``mp4v``. The file is written under a temporary name and renamed when complete.
+(H.264 4:2:0 needs even sizes; the point-map pixels keep their place). The file is written under a temporary name and renamed when complete.
 """
 
 from __future__ import annotations
@@ -20,6 +19,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import cv2
+import imageio
 import numpy as np
 import torch
 
@@ -68,40 +68,21 @@ def colorize_disparity(z: torch.Tensor, mask: torch.Tensor, dmin: float, dmax: f
 
 
 class _Mp4:
-    """Append RGB uint8 frames ``[H, W, 3]`` to an mp4: H.264 through imageio-ffmpeg, else OpenCV ``mp4v``."""
+    """Append RGB uint8 frames ``[H, W, 3]`` to an H.264 mp4 (imageio-ffmpeg)."""
 
     def __init__(self, path: Path, fps: float, height: int, width: int):
-        self.path, self.size = path, (height + height % 2, width + width % 2)  # H.264 4:2:0: even sizes
-        self._cv = self._ff = None
-        try:
-            import imageio
-            import imageio_ffmpeg  # noqa: F401
-        except ImportError:
-            imageio = None
-        if imageio is not None:
-            self._ff = imageio.get_writer(str(path), format="FFMPEG", fps=float(fps), codec="libx264",
-                                          pixelformat="yuv420p", macro_block_size=1, ffmpeg_log_level="error")
-            return
-        log.warning("imageio-ffmpeg is not installed: %s is written with OpenCV's mp4v (browsers may not play it)",
-                    path)
-        self._cv = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), float(fps), (width, height))
-        if not self._cv.isOpened():
-            raise OSError(f"{path}: OpenCV cannot open an mp4 writer (mp4v codec)")
+        self.size = (height + height % 2, width + width % 2)  # H.264 4:2:0: even sizes
+        self._ff = imageio.get_writer(str(path), format="FFMPEG", fps=float(fps), codec="libx264",
+                                      pixelformat="yuv420p", macro_block_size=1, ffmpeg_log_level="error")
 
     def write(self, rgb: np.ndarray) -> None:
-        if self._cv is not None:
-            self._cv.write(cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
-            return
         H, W = self.size
         if rgb.shape[:2] != (H, W):
             rgb = np.pad(rgb, ((0, H - rgb.shape[0]), (0, W - rgb.shape[1]), (0, 0)), mode="edge")  # [H, W, 3]
         self._ff.append_data(rgb)
 
     def close(self) -> None:
-        if self._cv is not None:
-            self._cv.release()
-        else:
-            self._ff.close()
+        self._ff.close()
 
 
 def write_disparity_video(
