@@ -30,6 +30,21 @@ def _cut(path, drop: int = 60) -> None:
     assert cv2.imread(str(path)) is not None  # the damage a plain cv2.imread lets through
 
 
+def _build_without(tmp_path, write_tree, dataset: str, rel: str):
+    """Write ``dataset``'s raw fixture tree, delete its file ``rel`` and build it: ``(result, deleted path)``."""
+    write_tree(tmp_path / "raw")
+    victim = tmp_path / "raw" / rel
+    victim.unlink()
+    return build(get_reader(dataset)(tmp_path / "raw"), tmp_path / "shards", OPTS), victim
+
+
+def _one_corrupt_frame(res, *texts: str) -> None:
+    """The build skipped exactly one frame as ``CorruptFrame``, and its logged example names all ``texts``."""
+    assert res.skipped == {"CorruptFrame": 1}
+    example = res.manifest["splits"]["train"]["skipped_examples"]["CorruptFrame"][0]
+    assert all(t in example for t in texts), example
+
+
 def test_cut_jpeg_is_a_corrupt_frame(tmp_path):
     rgb = np.random.default_rng(0).integers(0, 256, (48, 64, 3), dtype=np.uint8)
     path = tmp_path / "frame.jpg"
@@ -105,12 +120,9 @@ def test_rerun_retries_the_frames_skipped_last_time(tmp_path):
 
 
 def test_hypersim_colour_frame_without_depth_is_counted(tmp_path):
-    write_hypersim(tmp_path / "raw")
-    victim = tmp_path / "raw" / "ai_001_001/images/scene_cam_00_geometry_hdf5/frame.0001.depth_meters.hdf5"
-    victim.unlink()
-    res = build(get_reader("hypersim")(tmp_path / "raw"), tmp_path / "shards", OPTS)
-    assert res.skipped == {"CorruptFrame": 1}
-    assert str(victim) in res.manifest["splits"]["train"]["skipped_examples"]["CorruptFrame"][0]
+    res, victim = _build_without(tmp_path, write_hypersim, "hypersim",
+                                 "ai_001_001/images/scene_cam_00_geometry_hdf5/frame.0001.depth_meters.hdf5")
+    _one_corrupt_frame(res, str(victim))
 
 
 def test_a_frame_of_another_resolution_is_not_given_the_native_intrinsics(tmp_path):
@@ -120,9 +132,7 @@ def test_a_frame_of_another_resolution_is_not_given_the_native_intrinsics(tmp_pa
         img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
         cv2.imwrite(str(path), cv2.resize(img, None, fx=2, fy=2, interpolation=cv2.INTER_NEAREST))
     res = build(get_reader("vkitti2")(tmp_path / "raw"), tmp_path / "shards", OPTS)
-    assert res.skipped == {"CorruptFrame": 1}
-    example = res.manifest["splits"]["train"]["skipped_examples"]["CorruptFrame"][0]
-    assert "rgb_00001.jpg" in example and "principal point" in example
+    _one_corrupt_frame(res, "rgb_00001.jpg", "principal point")
 
 
 def test_an_unlistable_folder_is_one_error_line_naming_it(tmp_path, capsys, monkeypatch):
@@ -166,12 +176,8 @@ def test_a_rerun_after_data_prep_prior_keeps_the_priors(tmp_path):
 
 
 def test_a_missing_image_beside_its_depth_is_counted_and_splits_the_clip(tmp_path):
-    write_mvs_synth(tmp_path / "raw")
-    victim = tmp_path / "raw" / "GTAV_720/0000/images/0001.png"
-    victim.unlink()
-    res = build(get_reader("mvs_synth")(tmp_path / "raw"), tmp_path / "shards", OPTS)
-    assert res.skipped == {"CorruptFrame": 1}
-    assert str(victim) in res.manifest["splits"]["train"]["skipped_examples"]["CorruptFrame"][0]
+    res, victim = _build_without(tmp_path, write_mvs_synth, "mvs_synth", "GTAV_720/0000/images/0001.png")
+    _one_corrupt_frame(res, str(victim))
     assert res.manifest["totals"]["samples"] == 3  # 0000 split into [0] and [2]: frames 0 and 2 are not adjacent
 
 

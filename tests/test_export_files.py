@@ -21,6 +21,7 @@ from gcrafter.export import (
     write_disparity_video,
     write_ply,
 )
+from gcrafter.media.frames import read_frames
 from tests.released_reference import robust_min_max
 
 
@@ -165,16 +166,12 @@ def test_disparity_range_leaves_out_non_finite_depths(tmp_path):
 
 
 def _decode(path):
+    """``(frames [T, H, W, 3] uint8 RGB, fourcc, fps)`` of an mp4."""
     cap = cv2.VideoCapture(str(path))
     fourcc = int(cap.get(cv2.CAP_PROP_FOURCC)).to_bytes(4, "little").decode(errors="replace")
     fps = cap.get(cv2.CAP_PROP_FPS)
-    frames = []
-    while True:
-        ok, f = cap.read()
-        if not ok:
-            break
-        frames.append(cv2.cvtColor(f, cv2.COLOR_BGR2RGB))
-    return np.stack(frames), fourcc, fps
+    cap.release()
+    return read_frames(path), fourcc, fps
 
 
 def test_disparity_video_is_h264_full_size_and_atomic(tmp_path):

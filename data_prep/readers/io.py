@@ -165,12 +165,9 @@ def write_png_float16(path: str | Path, array: np.ndarray) -> None:
 
 def decode_rgb(buffer: bytes | np.ndarray, what: str) -> np.ndarray:
     """Decode encoded image bytes (PNG/JPEG...) to uint8 RGB ``[H, W, 3]``; ``what`` names the source in errors."""
-    if isinstance(buffer, np.ndarray) and buffer.dtype == np.uint8:
-        buf = buffer.ravel()
-    else:  # bytes, or an HDF5 opaque / bytes scalar read as np.void / np.bytes_
-        raw = buffer.tobytes() if isinstance(buffer, (np.ndarray, np.generic)) else bytes(buffer)
-        buf = np.frombuffer(raw, dtype=np.uint8)
-    img = _decode(buf.tobytes(), cv2.IMREAD_COLOR, what)
+    # a uint8 array, bytes, or an HDF5 opaque / bytes scalar read as np.void / np.bytes_
+    raw = buffer.tobytes() if isinstance(buffer, (np.ndarray, np.generic)) else bytes(buffer)
+    img = _decode(raw, cv2.IMREAD_COLOR, what)
     if img is None:
         raise CorruptFrame(f"{what}: cannot decode image bytes")
     return np.ascontiguousarray(img[..., ::-1])  # BGR -> RGB

@@ -12,7 +12,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from gcrafter.media.frames import VideoFileSource, check_images, image_files, read_frames, read_image
+from gcrafter.media.frames import FrameFolderSource, VideoFileSource, read_frames, read_image
 
 from ..export.prediction import Prediction, PredictionError, read_prediction
 from .tracks import Tracks
@@ -95,10 +95,7 @@ def load_masks(path: str | Path, allow_short: bool = False, allow_corrupt: bool 
             raise ValueError(f"{path}: masks have shape {a.shape}; expected [T, H, W]")
         return a > (0.5 if a.dtype.kind == "f" else 0)
     if path.is_dir():
-        stride, length = selection
-        files = image_files(path)[::stride]
-        files = files[:length] if length > 0 else files
-        check_images(files, allow_corrupt)
+        files = FrameFolderSource(path, *selection, allow_corrupt=allow_corrupt).files  # kept and checked
         ims = [read_image(p, cv2.IMREAD_GRAYSCALE) for p in files]
     else:
         video = VideoFileSource(path, *selection, allow_short=allow_short)

@@ -22,6 +22,11 @@ def rotation_angle_deg(R: torch.Tensor) -> torch.Tensor:
     return torch.rad2deg(roma.rotmat_to_rotvec(R).norm(dim=-1))
 
 
+def _spread(centres: torch.Tensor) -> float:
+    """Largest distance of camera centres ``[T, 3]`` from their mean (0: the trajectory does not translate)."""
+    return float((centres - centres.mean(0)).norm(dim=-1).max())
+
+
 def align_sim3(est_c2w, gt_c2w) -> tuple[float, torch.Tensor, torch.Tensor]:
     """``(s, R, t)`` mapping estimated camera centres onto ground truth: ``gt ~ s R est + t``.
 
@@ -31,8 +36,7 @@ def align_sim3(est_c2w, gt_c2w) -> tuple[float, torch.Tensor, torch.Tensor]:
     """
     est, gt = _t(est_c2w), _t(gt_c2w)
     ce, cg = est[:, :3, 3], gt[:, :3, 3]
-    spread = lambda c: float((c - c.mean(0)).norm(dim=-1).max())  # noqa: E731
-    if min(spread(ce), spread(cg)) < 1e-12:  # no translation: rotation from frame 0
+    if min(_spread(ce), _spread(cg)) < 1e-12:  # no translation: rotation from frame 0
         R = gt[0, :3, :3] @ est[0, :3, :3].T
         return 1.0, R, cg.mean(0) - R @ ce.mean(0)
     R, t, s = roma.rigid_points_registration(ce, cg, compute_scaling=True)  # Umeyama sim3
