@@ -29,13 +29,14 @@ stage:
   max_steps: ???
   batch_size: ???         # the global batch of one optimiser step (the paper's figure), whatever the device
                           # count: per device x devices x nodes x accumulation (gcrafter.batch_plan; preset: batch)
-  frames: [1, 1]          # clip length range [T_min, T_max]; [1, 1] = image mode
-  val_every: 1000         # optimiser steps between validations (and checkpoints)
+  frames: ???             # clip length range [T_min, T_max]; [1, 1] = image mode
+  val_every: 1000         # optimiser steps between validations (and checkpoints), every stage
   max_per_device: null    # per-device memory cap: more gradient accumulation, never a smaller global batch
-  precision: 32-true      # the stage's precision on GPUs (trainer.precision=null); the CPU trains in 32-true
-  quickstart:
-    max_steps: 40
-    batch_size: 2
-    frames: [1, 1]
-    val_every: 20
+  precision: 32-true      # the stage's precision on GPUs (trainer.precision=null); the CPU trains in 32-true.
+                          # fp32 for the VAE stages: log-depth and mask heads and the losses (docs/training_choices.md)
+  quickstart:             # the same keys for preset=quickstart (tiny models, 64x128 synthetic data, 2 CPU cores)
+    max_steps: ???
+    batch_size: ???
+    frames: ???
+    val_every: ???
     max_per_device: null

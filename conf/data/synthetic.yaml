@@ -6,8 +6,8 @@ root: ${paths.data_dir}
 datasets:
   synthetic: 1.0
 mode: auto                      # image iff num_frames == [1, 1]
-num_frames: ${stage.quickstart.frames}
-batch_size: ${stage.quickstart.batch_size}
+num_frames: ${stage.frames}          # preset=quickstart: stage.quickstart's (conf/preset/quickstart.yaml)
+batch_size: ${stage.batch_size}
 num_workers: 1
 frames_per_clip: 4              # image mode: frames drawn per decoded clip
 resolution: [64, 128]           # fixed cover-resize of the stored 320x640 frames (K follows exactly)

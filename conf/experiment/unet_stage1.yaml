@@ -8,26 +8,19 @@ stage:
   max_steps: 40000
   batch_size: 8            # global (paper: 8 on 8 GPUs)
   max_per_device: 1        # one clip per GPU (stage 2: up to 110 frames); fewer devices accumulate
-  lr:                      # the preset picks one (model.optimizer.lr)
+  lr:                      # model.optimizer.lr: the preset's (conf/model/unet_stage1.yaml)
     full: 1.0e-5           # the paper's, for the pretrained 1.5 B UNet
     quickstart: 1.0e-3     # a freshly initialised tiny UNet learns visibly in a few dozen steps
   precision: bf16-mixed    # the 1.5 B UNet in bf16 autocast on GPUs; its loss in fp32 (docs/training_choices.md)
   frames: [1, 25]
-  val_every: 1000
   quickstart:
     max_steps: 30
     batch_size: 2
     frames: [1, 4]
     val_every: 15
-model:
-  optimizer:
-    lr: ${stage.lr.${preset_name}}
-trainer:
-  num_sanity_val_steps: -1     # a full validation before training: val/rel_p_first is the starting point
 callbacks:
   first_val:
     _target_: gcrafter.tasks.monitoring.FirstValidation
   visuals:                      # grids + point cloud (+ a disparity video when moviepy is installed)
-    _target_: gcrafter.tasks.unet_visuals.UNetVisualizer
-    every_n_steps: ${trainer.val_check_interval}
+    _target_: gcrafter.tasks.unet_visuals.UNetVisualizer     # every_n_steps: conf/callbacks/default.yaml
     tag: visuals

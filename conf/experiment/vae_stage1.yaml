@@ -4,17 +4,14 @@ defaults:
   - override /model: vae_stage1
 stage:
   name: vae_stage1
-  previous: null
   max_steps: 40000
   batch_size: 64           # global (paper: 64 on 8 GPUs)
-  frames: [1, 1]
-  val_every: 1000
+  frames: [1, 1]           # RGB-D images
   max_per_device: 8        # the paper's 8 images per GPU at 320x640; fewer devices accumulate
-  precision: 32-true       # log-depth and mask heads and the losses in fp32 (docs/training_choices.md)
   quickstart:              # tiny models, 64x128 synthetic frames, 2 CPU cores: a few minutes
     max_steps: 100
     batch_size: 2
     frames: [1, 1]
     val_every: 25
-trainer:
-  num_sanity_val_steps: -1     # a full validation before training: val/rel_p_first is the starting point
+data:
+  representation: ${model.representation}   # the DataModule's targets in the VAE's representation

@@ -8,13 +8,11 @@ stage:
   max_steps: 20000
   batch_size: 8            # global (paper: 8 on 8 GPUs)
   frames: [1, 8]
-  val_every: 1000
   max_per_device: 1        # one clip of up to 8 frames per GPU, as in the paper
-  precision: 32-true       # log-depth and mask heads and the losses in fp32 (docs/training_choices.md)
   quickstart:              # tiny models, 64x128 synthetic clips, 2 CPU cores: a few minutes
     max_steps: 40
     batch_size: 1
     frames: [2, 4]
     val_every: 20
-trainer:
-  num_sanity_val_steps: -1     # a full validation before training: val/rel_p_first is the starting point
+data:
+  representation: ${model.representation}   # the DataModule's targets in the VAE's representation

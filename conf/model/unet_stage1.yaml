@@ -20,7 +20,7 @@ disparity_max_depth: 100.0      # disparity: depth cap of val/rel_d, val/delta_d
 optimizer:
   _target_: torch.optim.AdamW
   _partial_: true
-  lr: 1.0e-5
+  lr: ${stage.lr.${preset_name}}   # the experiment's stage.lr for this preset (paper: 1e-5)
   weight_decay: 0.01
 scheduler:
   _target_: torch.optim.lr_scheduler.ConstantLR

@@ -4,4 +4,4 @@ defaults:
   - unet_stage1
   - _self_
 _target_: gcrafter.tasks.unet.UNetStage2Task
-gradient_checkpointing: true   # 110 frames: per-layer checkpointing is what fits one GPU (docs/scale.md)
+# gradient_checkpointing stays on: 110 frames need per-layer checkpointing to fit one GPU (docs/scale.md)

@@ -10,6 +10,9 @@ defaults:
 preset_name: quickstart
 batch:
   max_per_device: ${stage.quickstart.max_per_device}
+data:  # the quickstart's clip lengths and global batch, whichever data= is chosen
+  num_frames: ${stage.quickstart.frames}
+  batch_size: ${stage.quickstart.batch_size}
 trainer:  # the quickstart's run length, whichever trainer= is chosen (e.g. trainer=ddp trainer.accelerator=cpu)
   max_steps: ${stage.quickstart.max_steps}
   val_check_interval: ${stage.quickstart.val_every}

@@ -9,5 +9,3 @@ model:
 pmap_vae:
   in_channels: 5                 # [x/z, y/z, log z, disparity, mask]
   out_channels: [1, 1, 1, 1]     # heads: x/z, y/z, log z, mask logit
-data:
-  representation: cuboid         # the DataModule's targets in the same representation

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
+from omegaconf.errors import InterpolationKeyError, InterpolationToMissingValueError, MissingMandatoryValue
 
 __all__ = ["STAGE_MAX_FRAMES", "ConfigError", "validate_config"]
 
@@ -13,8 +15,79 @@ __all__ = ["STAGE_MAX_FRAMES", "ConfigError", "validate_config"]
 STAGE_MAX_FRAMES = {"vae_stage1": 1, "vae_stage2": 150, "unet_stage1": 25, "unet_stage2": 110}
 
 
+# The nodes train.py reads; helper keys outside them (``vae_no_alignment``, ``sweep_from``) matter only where used.
+CONSUMED = ("stage", "model", "data", "trainer", "callbacks", "logger", "batch", "init_from", "resume")
+_INTERPOLATION = re.compile(r"\$\{([\w.]+)\}")  # ${key.path}; resolver calls (${oc.env:...}) left out
+
+
 class ConfigError(ValueError):
     """A config value is missing or out of range; the message names the key."""
+
+
+def _raw(cfg: DictConfig, full_key: str):
+    """The unresolved value at ``full_key`` (dotted, no list indices), or None."""
+    parent, _, leaf = full_key.rpartition(".")
+    try:
+        node = OmegaConf.select(cfg, parent) if parent else cfg
+        return OmegaConf.to_container(node, resolve=False).get(leaf)
+    except Exception:  # noqa: BLE001 - only for the message
+        return None
+
+
+def _unset(cfg: DictConfig, name: str) -> bool:
+    try:
+        OmegaConf.select(cfg, name, throw_on_missing=True)
+    except MissingMandatoryValue:
+        return True
+    return False
+
+
+def _check_resolvable(cfg: DictConfig) -> None:
+    """Every value train.py reads resolves: a ``???`` left unset, or an interpolation to a key that is not in the
+    config (e.g. ``+unet_ablation=r1_no_alignment`` without ``vae_no_alignment``), raise naming both keys."""
+    for top in CONSUMED:
+        if top not in cfg:
+            continue
+        try:
+            node = OmegaConf.select(cfg, top, throw_on_missing=True)
+            if OmegaConf.is_config(node):
+                OmegaConf.to_container(node, resolve=True, throw_on_missing=True)
+        except InterpolationToMissingValueError as err:
+            raw = str(_raw(cfg, err.full_key))
+            unset = [k for k in _INTERPOLATION.findall(raw) if _unset(cfg, k)] or ["the key it names"]
+            raise ConfigError(f"{err.full_key}={raw}: {unset[0]} is not set (??? in the config); "
+                              f"pass {unset[0]}=VALUE") from None
+        except InterpolationKeyError as err:
+            raw = str(_raw(cfg, err.full_key))
+            absent = [k for k in _INTERPOLATION.findall(raw) if OmegaConf.select(cfg, k, default=KeyError) is KeyError]
+            name = absent[0] if absent else "the key it names"
+            raise ConfigError(f"{err.full_key}={raw}: {name} is not in the config; add it with +{name}=VALUE "
+                              f"or set {err.full_key}=VALUE directly") from None
+        except MissingMandatoryValue as err:
+            raise ConfigError(f"{err.full_key} is not set (??? in the config); pass {err.full_key}=VALUE") from None
+
+
+def _check_shards(cfg: DictConfig) -> None:
+    """Each ``data.datasets`` entry has ``<data.root>/<name>/<data.split>-*.tar`` (unless built on first use)."""
+    from gcrafter.data.shards import ShardsNotFound, list_shards  # lazily, as the benchmark checks
+
+    root, split = OmegaConf.select(cfg, "data.root"), OmegaConf.select(cfg, "data.split", default="train")
+    build = OmegaConf.select(cfg, "data.build_synthetic", default=None)
+    datasets = list(OmegaConf.select(cfg, "data.datasets", default=None) or {})
+    problems = {}
+    for name in datasets:
+        if name == "synthetic" and build:
+            continue
+        try:
+            list_shards(root, name, split)
+        except ShardsNotFound as err:
+            problems[name] = str(err)
+    if problems:
+        first = next(iter(problems.values()))
+        raise ConfigError(
+            f"data.datasets: {len(problems)} of {len(datasets)} have no {split}-*.tar shards under data.root={root} "
+            f"(paths.data_dir): {', '.join(problems)}. {first}. Or train on those you have: "
+            "data.datasets=null '+data.datasets={NAME: WEIGHT, ...}'")
 
 
 def _positive_int(cfg: DictConfig, key: str) -> None:
@@ -57,6 +130,7 @@ def validate_config(cfg: DictConfig) -> None:
         raise ConfigError("no experiment selected: run `python train.py +experiment=vae_stage1` "
                           "(or vae_stage2, unet_stage1, unet_stage2)")
     stage = cfg.stage.name
+    _check_resolvable(cfg)
     _check_frames(cfg, "stage.frames", stage)
     _check_frames(cfg, "stage.quickstart.frames", stage)
     for key in ("stage.max_steps", "stage.batch_size", "stage.val_every"):
@@ -77,3 +151,5 @@ def validate_config(cfg: DictConfig) -> None:
         if not Path(data_root).is_dir():
             raise ConfigError(f"data.root={data_root} does not exist: build shards with "
                               "`python -m data_prep build DATASET --root RAW --out SHARDS` (or paths.data_dir=...)")
+    if data_root is not None:
+        _check_shards(cfg)
