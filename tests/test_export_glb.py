@@ -1,4 +1,5 @@
-"""GLB exports round-trip through trimesh: same points (count, order, positions) and colours, camera frusta."""
+"""GLB exports round-trip through trimesh: same points (count, order, positions) and colours (stored linear, as
+glTF's COLOR_0 is), camera frusta."""
 
 from __future__ import annotations
 
@@ -9,8 +10,9 @@ import pytest
 import trimesh
 
 from gcrafter.cli import infer
-from gcrafter.export import GLTF_FROM_OPENCV, read_ply, valid_points, write_glb
+from gcrafter.export import GLTF_FROM_OPENCV, read_ply, srgb_to_linear_uint8, valid_points, write_glb
 from gcrafter.export.frusta import frustum_segments
+from gcrafter.export.glb import FRUSTUM_COLOR
 from gcrafter.poses.fusion import fuse_point_maps
 from gcrafter.poses.writers import write_reconstruction
 from tests.pipeline_fixtures import smooth_video, tiny_dirs, write_mp4  # noqa: F401
@@ -21,6 +23,21 @@ def _points_node(scene: trimesh.Scene):
     cloud = scene.geometry["points"]
     transform, _ = scene.graph.get("points")
     return np.asarray(cloud.vertices), np.asarray(cloud.colors)[:, :3], transform
+
+
+def _color_0(path, mesh: str) -> np.ndarray:
+    """The ``COLOR_0`` values ``[N, 3]`` of the first primitive of ``mesh``, read from the GLB's own chunks (trimesh
+    does not load the colours of lines)."""
+    raw = path.read_bytes()
+    n = int.from_bytes(raw[12:16], "little")
+    doc, binary = json.loads(raw[20 : 20 + n]), raw[28 + n :]
+    prim = next(m for m in doc["meshes"] if m["name"] == mesh)["primitives"][0]
+    acc = doc["accessors"][prim["attributes"]["COLOR_0"]]
+    view = doc["bufferViews"][acc["bufferView"]]
+    assert acc["componentType"] == 5121 and acc["normalized"]  # unsigned byte, normalised
+    width = {"VEC3": 3, "VEC4": 4}[acc["type"]]
+    start = view.get("byteOffset", 0) + acc.get("byteOffset", 0)
+    return np.frombuffer(binary, np.uint8, acc["count"] * width, start).reshape(-1, width)[:, :3]
 
 
 def test_glb_round_trip_points_and_colours(tmp_path):
@@ -35,13 +52,30 @@ def test_glb_round_trip_points_and_colours(tmp_path):
     got_p, got_c, transform = _points_node(trimesh.load(tmp_path / "c.glb"))
     assert len(got_p) == n
     np.testing.assert_array_equal(got_p.astype(np.float32), want_p)
-    np.testing.assert_array_equal(got_c, want_c)
+    np.testing.assert_array_equal(got_c, srgb_to_linear_uint8(want_c))
     np.testing.assert_array_equal(transform, GLTF_FROM_OPENCV)  # shown y-up in glTF viewers
     assert [p.name for p in tmp_path.iterdir()] == ["c.glb"]  # no temporary file left
-    # float colours in [0, 1] are stored as the PLY stores them
+    # float colours in [0, 1] are read as the PLY reads them
     write_glb(tmp_path / "f.glb", pts[0], cols[0] / 255.0)
     np.testing.assert_array_equal(_points_node(trimesh.load(tmp_path / "f.glb"))[1],
-                                  valid_points(pts[0], cols[0])[1])
+                                  srgb_to_linear_uint8(valid_points(pts[0], cols[0])[1]))
+
+
+def test_glb_vertex_colours_are_linear_as_gltf_defines_them(tmp_path):
+    """glTF 2.0 COLOR_0 is linear light: a viewer encodes it to sRGB for the screen, so the video's sRGB bytes
+    written as they are come out paler. Stored values follow the sRGB transfer function (IEC 61966-2-1)."""
+    srgb = np.array([[0, 10, 128], [188, 200, 255], [255, 110, 20]], np.uint8)
+    write_glb(tmp_path / "c.glb", np.ones((3, 3)) + np.arange(3)[:, None], srgb,
+              c2w=np.eye(4)[None], K=np.array([10.0, 10.0, 1.5, 1.5]), image_size=(4, 4))
+    scene = trimesh.load(tmp_path / "c.glb")
+    c = srgb / 255.0
+    linear = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+    got = _points_node(scene)[1]
+    np.testing.assert_array_equal(got, _color_0(tmp_path / "c.glb", "points"))
+    np.testing.assert_allclose(got, linear * 255, atol=0.5 + 1e-9)
+    assert got[0, 2] == 55 and got[1, 0] == 128 and got[1, 2] == 255 and got[0, 0] == 0
+    frustum = np.unique(_color_0(tmp_path / "c.glb", "cameras"), axis=0)
+    np.testing.assert_array_equal(frustum, srgb_to_linear_uint8(np.array([FRUSTUM_COLOR], np.uint8)))
 
 
 def test_glb_cameras_and_empty_inputs(tmp_path):
@@ -70,7 +104,7 @@ def test_poses_writer_glb_matches_the_static_ply(tmp_path):
     ply = read_ply(paths["static_ply"])
     got_p, got_c, _ = _points_node(scene)
     np.testing.assert_array_equal(got_p.astype(np.float32), np.stack([ply["x"], ply["y"], ply["z"]], -1))
-    np.testing.assert_array_equal(got_c, np.stack([ply["red"], ply["green"], ply["blue"]], -1))
+    np.testing.assert_array_equal(got_c, srgb_to_linear_uint8(np.stack([ply["red"], ply["green"], ply["blue"]], -1)))
     assert len(scene.geometry["cameras"].vertices) == T * 8 * 2
 
 
@@ -88,7 +122,7 @@ def test_infer_glb_every_k_frames_like_the_ply(tmp_path, tiny_dirs, capsys):  # 
         v = read_ply(ply)
         got_p, got_c, _ = _points_node(trimesh.load(glb))
         np.testing.assert_array_equal(got_p.astype(np.float32), np.stack([v["x"], v["y"], v["z"]], -1))
-        np.testing.assert_array_equal(got_c, np.stack([v["red"], v["green"], v["blue"]], -1))
+        np.testing.assert_array_equal(got_c, srgb_to_linear_uint8(np.stack([v["red"], v["green"], v["blue"]], -1)))
 
 
 def test_infer_glb_needs_ply_every(capsys):
@@ -113,6 +147,6 @@ def test_poses_cli_glb(tmp_path, capsys):
     ply = read_ply(out / "points_static.ply")
     got_p, got_c, _ = _points_node(scene)
     assert len(got_p) == len(ply) > 0
-    np.testing.assert_array_equal(got_c, np.stack([ply["red"], ply["green"], ply["blue"]], -1))
+    np.testing.assert_array_equal(got_c, srgb_to_linear_uint8(np.stack([ply["red"], ply["green"], ply["blue"]], -1)))
     assert len(scene.geometry["cameras"].vertices) == 8 * 16
     assert json.loads((out / "report.json").read_text())["outputs"]["glb"] == str(out / "scene.glb")

@@ -7,6 +7,7 @@ import pytest
 
 from gcrafter.cli import view
 from gcrafter.viewer import check_inputs, frame_points, load_frame_clouds, load_pose_scene
+from gcrafter.viewer.scene import world_points
 from tests.viewer_fixtures import write_frames, write_poses, write_result
 
 
@@ -107,6 +108,11 @@ def test_viewer_scene_follows_the_controls(clip):
         v.frame.value = 2
         np.testing.assert_allclose(v.current.position, [0.2, 0, 0])
         np.testing.assert_array_equal(v.dynamic.points, pose_scene.dynamic_at(2)[0].astype(v.dynamic.points.dtype))
+        v.frame_in_world.value = True  # the current frame's points, placed as the fused cloud was
+        assert v.cloud.visible
+        want_w = world_points(clouds, pose_scene, 2, 1, 0.05, 100.0)[0]
+        np.testing.assert_array_equal(v.cloud.points, want_w.astype(v.cloud.points.dtype))
+        v.frame_in_world.value = False
         v.space.value = CAMERA_SPACE
         want, cols = frame_points(clouds, 2, 1, 0.05, 100.0)
         assert v.cloud.visible and not v.fused.visible and not any(h.visible for h in v.trajectory)

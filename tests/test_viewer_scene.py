@@ -14,6 +14,7 @@ from gcrafter.poses.fusion import depth_edges, fuse_point_maps
 from gcrafter.viewer import check_inputs, frame_points, grid_stride, load_frame_clouds, load_pose_scene
 from gcrafter.viewer.scene import (
     FrameClouds,
+    PoseScene,
     camera_fov,
     default_point_size,
     depth_colors,
@@ -21,6 +22,7 @@ from gcrafter.viewer.scene import (
     thumbnail,
     to_world,
     viewer_frustum_size,
+    world_points,
 )
 from tests.viewer_fixtures import (
     FOCAL,
@@ -122,6 +124,35 @@ def test_world_transform_and_cameras():
     assert frustum_depth(np.zeros((0, 3)), np.tile(np.eye(4), (2, 1, 1))) == 1.0
 
 
+@pytest.mark.parametrize("load_stride,draw_stride", [(1, 1), (2, 3)])
+def test_world_points_sit_where_the_poses_tool_fused_them(load_stride, draw_stride):
+    """With --optimize-focal the estimated K is not the point map's own focal (x / z): the world view must place
+    each frame as the fusion placed the fused and dynamic clouds (depth x scale, back-projected with K, c2w), or
+    the current frame's points drift off the fused cloud towards the image borders."""
+    T, H, W = 3, 24, 32
+    pts, mask = point_maps(T, H, W)  # focal FOCAL
+    c2w = camera_path(T)
+    c2w[2, :3, :3] = [[0, -1, 0], [1, 0, 0], [0, 0, 1]]
+    K = np.tile([1.1 * FOCAL, 1.05 * FOCAL, (W - 1) / 2 + 0.7, (H - 1) / 2 - 0.4], (T, 1))  # the optimiser's
+    scale = np.array([1.0, 0.9, 1.2])
+    g = load_stride
+    clouds = FrameClouds(pts[:, ::g, ::g], mask[:, ::g, ::g], frames(T, H, W)[:, ::g, ::g], frames(T, H, W), g, (H, W))
+    poses = PoseScene(c2w, K, (H, W), scale, *(np.zeros((0, 3)),) * 4, np.zeros(T + 1, np.int64))
+    z = pts[..., 2]
+    fused = fuse_point_maps(z, mask, c2w, K, frames(T, H, W), dynamic=np.ones((T, H, W), bool), depth_scale=scale,
+                            voxel=1e-4, edge_threshold=0.0, progress=False)  # every pixel a dynamic point
+    step = g * draw_stride  # full-resolution pixels between drawn points
+    for t in range(T):
+        got, cols = world_points(clouds, poses, t, draw_stride)
+        assert got.shape == cols.shape == (int(mask[t, ::step, ::step].sum()), 3)
+        want = fused.dynamic_at(t)[0]  # [valid pixels, 3]
+        assert len(want) == int(mask[t].sum())
+        d = np.linalg.norm(got[:, None] - want[None], axis=-1).min(1)  # each drawn point is a fused pixel's
+        assert d.max() < 1e-4, (t, d.max())
+    # in the camera view the point map is drawn as it is
+    np.testing.assert_array_equal(frame_points(clouds, 1)[0], pts[1, ::g, ::g][mask[1, ::g, ::g]])
+
+
 def test_point_size_subsets_and_thumbnails():
     clouds = _clouds()
     np.testing.assert_allclose(default_point_size(clouds, np.array([[FOCAL, FOCAL, 0, 0]])), 4.0 / FOCAL)
@@ -220,3 +251,21 @@ def test_sizes_come_from_the_first_frame_with_points():
     assert viewer_frustum_size(clouds) == pytest.approx(ref[1], rel=1e-6)
     clouds.mask[:] = False
     assert clouds.reference_frame == 0 and default_point_size(clouds) == 0.01
+
+
+def test_unusable_intrinsics_of_the_result_are_reported(tmp_path, caplog):
+    """A result whose stored focal is not positive (a random model's output, gcrafter-infer's tiny smoke run)
+    shows no camera frustum; the viewer says why instead of dropping it silently."""
+    from gcrafter.export import StreamingNpzWriter
+
+    T, H, W = 2, 12, 16
+    pts, mask = point_maps(T, H, W)
+    path = tmp_path / "neg.npz"
+    with StreamingNpzWriter(path, T, H, W) as w:
+        w.write(0, pts, mask)
+        w.add_array("intrinsics", np.tile(np.array([-FOCAL, -FOCAL, 7.5, 5.5], np.float32), (T, 1)))
+    with caplog.at_level("WARNING", logger="gcrafter.viewer.load"):
+        inputs = check_inputs(path)
+    assert inputs.K is None
+    msgs = [r.getMessage() for r in caplog.records]
+    assert any("neg.npz" in m and "'intrinsics'" in m and "no frustum" in m for m in msgs), msgs

@@ -6,7 +6,7 @@ from .frusta import frustum_corners, frustum_depth, frustum_segments
 from .glb import GLTF_FROM_OPENCV, write_glb
 from .npz import StreamingNpzWriter, iter_npz_rows, npz_is_complete, read_npz_header
 from .ply import read_ply, read_ply_header, write_ply
-from .points import colors_to_uint8, valid_points
+from .points import colors_to_uint8, srgb_to_linear_uint8, valid_points
 from .prediction import (
     PREDICTION_KINDS,
     Prediction,
@@ -36,6 +36,7 @@ __all__ = [
     "read_ply",
     "read_ply_header",
     "read_prediction",
+    "srgb_to_linear_uint8",
     "valid_points",
     "write_disparity_video",
     "write_glb",

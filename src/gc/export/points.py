@@ -1,4 +1,8 @@
-"""Which pixels of a point map become points of an exported cloud, and their colours (PLY and GLB alike)."""
+"""Which pixels of a point map become points of an exported cloud, and their colours (PLY and GLB alike).
+
+Colours are sRGB-encoded uint8 as the video stores them (PLY viewers and the 4D viewer show these bytes as
+they are); glTF's ``COLOR_0`` is linear light, so GLB exports pass them through :func:`srgb_to_linear_uint8`.
+"""
 
 from __future__ import annotations
 
@@ -6,7 +10,7 @@ import logging
 
 import numpy as np
 
-__all__ = ["colors_to_uint8", "valid_points"]
+__all__ = ["colors_to_uint8", "srgb_to_linear_uint8", "valid_points"]
 
 log = logging.getLogger(__name__)
 
@@ -17,6 +21,20 @@ def colors_to_uint8(colors: np.ndarray) -> np.ndarray:
     if col.dtype == np.uint8:
         return col
     return (np.clip(col.astype(np.float32), 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+
+
+def _srgb_decode(c: np.ndarray) -> np.ndarray:
+    """The sRGB transfer function (IEC 61966-2-1): encoded values in [0, 1] -> linear light in [0, 1]."""
+    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+
+
+_SRGB_TO_LINEAR = (_srgb_decode(np.arange(256) / 255.0) * 255.0 + 0.5).astype(np.uint8)  # [256] lookup table
+
+
+def srgb_to_linear_uint8(colors: np.ndarray) -> np.ndarray:
+    """sRGB colours ``[..., 3]`` (as :func:`colors_to_uint8` takes them) -> linear-light uint8 ``[..., 3]``, the
+    colour space of glTF's ``COLOR_0`` (sRGB 128 -> 55; 0 and 255 stay)."""
+    return _SRGB_TO_LINEAR[colors_to_uint8(colors)]
 
 
 def valid_points(

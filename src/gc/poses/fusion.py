@@ -13,9 +13,12 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+import torch
 from tqdm.auto import tqdm
 
-__all__ = ["FusedCloud", "depth_edges", "voxel_downsample", "auto_voxel_size", "fuse_point_maps"]
+from ..geometry.points import depth_to_points
+
+__all__ = ["FusedCloud", "auto_voxel_size", "depth_edges", "fuse_point_maps", "relative_jump", "voxel_downsample"]
 
 log = logging.getLogger(__name__)
 
@@ -23,18 +26,27 @@ _BITS = 21
 _OFF = 1 << (_BITS - 1)
 
 
+def relative_jump(depth: np.ndarray, stride: int = 1) -> np.ndarray:
+    """Float32 ``[ceil(H / stride), ceil(W / stride)]``: at every ``stride``-th pixel of ``depth [H, W]``, the
+    largest relative depth jump ``|a - b| / min(a, b)`` to its four full-resolution neighbours, 0 where it or
+    the neighbour is invalid (NaN, inf, <= 0). With ``stride=1``, ``relative_jump(d) > threshold`` is
+    ``depth_edges(d, threshold, dilate=0)`` (the viewer's edge filter keeps these jumps at its kept pixels)."""
+    H, W = depth.shape
+    z = np.asarray(depth, np.float32)
+    z = np.pad(np.where(np.isfinite(z) & (z > 0), z, np.nan), 1, constant_values=np.nan)  # [H + 2, W + 2]
+    centre = z[1 : H + 1 : stride, 1 : W + 1 : stride]  # [h, w]
+    out = np.zeros(centre.shape, np.float32)
+    with np.errstate(invalid="ignore", over="ignore"):
+        for dv, du in ((0, 1), (0, -1), (1, 0), (-1, 0)):
+            nb = z[1 + dv : H + 1 + dv : stride, 1 + du : W + 1 + du : stride]  # [h, w]
+            np.fmax(out, np.abs(centre - nb) / np.minimum(centre, nb), out=out)  # NaN (invalid) pairs: no jump
+    return out
+
+
 def depth_edges(depth: np.ndarray, threshold: float = 0.05, dilate: int = 1) -> np.ndarray:
-    """Bool ``[H, W]``: pixels next to a relative depth jump above ``threshold`` (dilated ``dilate`` px)."""
-    z = np.where(np.isfinite(depth) & (depth > 0), depth, np.nan).astype(np.float32)
-    edge = np.zeros(z.shape, bool)
-    with np.errstate(invalid="ignore"):
-        for a, b, sl_a, sl_b in (
-            (z[:, 1:], z[:, :-1], (slice(None), slice(1, None)), (slice(None), slice(None, -1))),
-            (z[1:, :], z[:-1, :], (slice(1, None), slice(None)), (slice(None, -1), slice(None))),
-        ):
-            jump = np.abs(a - b) > threshold * np.minimum(a, b)
-            edge[sl_a] |= jump
-            edge[sl_b] |= jump
+    """Bool ``[H, W]``: pixels next to a relative depth jump above ``threshold`` (:func:`relative_jump`), dilated
+    ``dilate`` px."""
+    edge = relative_jump(depth) > threshold
     if dilate > 0:
         edge = cv2.dilate(edge.astype(np.uint8), np.ones((2 * dilate + 1, 2 * dilate + 1), np.uint8)) > 0
     return edge
@@ -138,7 +150,6 @@ def fuse_point_maps(
     s = np.ones(T) if depth_scale is None else np.asarray(depth_scale, np.float64)
     if voxel is None or voxel <= 0:
         voxel = auto_voxel_size(depth, mask, K)
-    v, u = np.mgrid[0:H, 0:W].astype(np.float64)
     static = _VoxelAccumulator(voxel)
     dyn_p, dyn_c, dyn_f = [], [], []
     for t in tqdm(range(T), desc="fusing", unit="frame", disable=not progress):
@@ -150,8 +161,7 @@ def fuse_point_maps(
         ok = mask[t] & np.isfinite(z) & (z > 0)
         if edge_threshold > 0:
             ok &= ~depth_edges(depth[t], edge_threshold)
-        fx, fy, cx, cy = K[t]
-        Xc = np.stack([(u - cx) / fx * z, (v - cy) / fy * z, z], -1)  # [H, W, 3]
+        Xc = depth_to_points(torch.from_numpy(z), torch.tensor(K[t])).numpy()  # [H, W, 3]
         Xw = Xc @ c2w[t][:3, :3].T + c2w[t][:3, 3]
         dyn_t = dynamic[t] if dynamic is not None else np.zeros((H, W), bool)
         if use_static:

@@ -20,8 +20,8 @@ from .scene import (
     camera_fov,
     default_point_size,
     frame_points,
-    to_world,
     viewer_frustum_size,
+    world_points,
 )
 
 __all__ = ["LoadingPanel", "Viewer"]
@@ -137,14 +137,15 @@ class Viewer:
         with self._lock, self.server.atomic():
             t = int(self.frame.value)
             stride = int(self.stride.value)
-            pts, cols = frame_points(self.clouds, t, stride, float(self.edges.value), float(self.far.value))
+            filters = (stride, float(self.edges.value), float(self.far.value))
             size = self.base_size * float(self.point_size.value) * stride
             world = self.space is not None and self.space.value == WORLD_SPACE
-            if world:
+            if world:  # placed as gcrafter-poses placed the fused and dynamic clouds
                 wxyz, pos = _pose(self.poses.c2w[t])
-                pts = to_world(pts, self.poses.c2w[t], float(self.poses.depth_scale[t]))
+                pts, cols = world_points(self.clouds, self.poses, t, *filters)
                 show_frame = bool(self.frame_in_world.value)
             else:
+                pts, cols = frame_points(self.clouds, t, *filters)
                 wxyz, pos = np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3)
                 show_frame = True
             self.cloud.points, self.cloud.colors = pts, cols

@@ -21,6 +21,7 @@ import numpy as np
 
 from ..export.npz import iter_npz_rows, read_npz_header
 from ..export.ply import read_ply, read_ply_header
+from ..export.points import colors_to_uint8
 from ..export.prediction import PredictionError, frame_selection, frame_selection_text
 from ..export.prediction import _intrinsics as npz_intrinsics
 from ..media.frames import FrameSource, open_source
@@ -84,7 +85,11 @@ def _result_intrinsics(path: Path, T: int, H: int, W: int) -> np.ndarray | None:
         except (OSError, ValueError, zipfile.BadZipFile, zlib.error, EOFError) as e:
             log.warning("%s: key %r is unreadable (%s); the camera view draws no frustum", path, key, e)
             return None
-    return K if (K[:, :2] > 0).all() else None
+    if not (np.isfinite(K).all() and (K[:, :2] > 0).all()):
+        log.warning("%s: key %r holds no usable intrinsics (need finite, positive fx, fy; frame 0: %s); the camera "
+                    "view draws no frustum", path, key, K[0].tolist())
+        return None
+    return K
 
 
 def _check_video(path: Path, T: int, H: int, W: int, flag: str = "--video",
@@ -154,7 +159,7 @@ def check_inputs(result: str | Path, video: str | Path | None = None, poses: str
 def _video_frames(source: FrameSource, H: int, W: int) -> Iterator[np.ndarray]:
     """RGB uint8 ``[H, W, 3]`` frames at the point-map size, one at a time."""
     for chunk in source.chunks(1):
-        rgb = (chunk.permute(0, 2, 3, 1) * 255.0 + 0.5).clamp(0, 255).byte().numpy()  # [n, h, w, 3]
+        rgb = colors_to_uint8(chunk.permute(0, 2, 3, 1).numpy())  # [n, h, w, 3]
         for frame in rgb:
             if frame.shape[:2] != (H, W):
                 frame = cv2.resize(frame, (W, H), interpolation=cv2.INTER_AREA)
@@ -165,7 +170,7 @@ def load_frame_clouds(inputs: ViewInputs, stride: int, progress: Progress | None
                       thumbnail_side: int = 256) -> FrameClouds:
     """Every ``stride``-th pixel (rows and columns) of every frame, streamed: at most one full frame of the
     point map, mask and video is in memory besides the kept grid. The edge filter's depth jumps are taken
-    on the full frame (:func:`~gcrafter.viewer.scene.relative_jump`). Points in the mask that are not finite
+    on the full frame (:func:`~gcrafter.poses.fusion.relative_jump`). Points in the mask that are not finite
     or not in front (z <= 0) are dropped with one counted warning. ``progress(done, total)`` after each frame."""
     T, H, W, s = inputs.num_frames, inputs.height, inputs.width, stride
     h, w = math.ceil(H / s), math.ceil(W / s)

@@ -17,7 +17,8 @@ import torch
 from ..export.disparity_video import colorize_disparity, disparity_range
 from ..export.frusta import frustum_depth
 from ..geometry.cameras import focal_to_fov
-from ..poses.fusion import depth_edges
+from ..geometry.points import depth_to_points
+from ..poses.fusion import depth_edges, relative_jump
 
 __all__ = [
     "FrameClouds",
@@ -33,6 +34,7 @@ __all__ = [
     "thumbnail_size",
     "to_world",
     "viewer_frustum_size",
+    "world_points",
 ]
 
 
@@ -130,21 +132,18 @@ def depth_colors(depth: np.ndarray, mask: np.ndarray, out: np.ndarray | None = N
     return out
 
 
-def relative_jump(depth: np.ndarray, stride: int = 1) -> np.ndarray:
-    """Float32 ``[ceil(H / stride), ceil(W / stride)]``: at every ``stride``-th pixel of ``depth [H, W]``, the
-    largest relative depth jump ``|a - b| / min(a, b)`` to its four full-resolution neighbours, 0 where it or
-    the neighbour is invalid (NaN, inf, <= 0). With ``stride=1``, ``relative_jump(d) > threshold`` is
-    ``gcrafter.poses.fusion.depth_edges(d, threshold, dilate=0)``."""
-    H, W = depth.shape
-    z = np.asarray(depth, np.float32)
-    z = np.pad(np.where(np.isfinite(z) & (z > 0), z, np.nan), 1, constant_values=np.nan)  # [H + 2, W + 2]
-    centre = z[1 : H + 1 : stride, 1 : W + 1 : stride]  # [h, w]
-    out = np.zeros(centre.shape, np.float32)
-    with np.errstate(invalid="ignore", over="ignore"):
-        for dv, du in ((0, 1), (0, -1), (1, 0), (-1, 0)):
-            nb = z[1 + dv : H + 1 + dv : stride, 1 + du : W + 1 + du : stride]  # [h, w]
-            np.fmax(out, np.abs(centre - nb) / np.minimum(centre, nb), out=out)  # NaN (invalid) pairs: no jump
-    return out
+def _frame_keep(clouds: FrameClouds, t: int, stride: int, edge_threshold: float, far_percentile: float) -> np.ndarray:
+    """Bool ``[h', w']`` over every ``stride``-th kept point of frame ``t``: what :func:`frame_points` draws."""
+    pts = np.asarray(clouds.points[t, ::stride, ::stride], np.float32)  # [h', w', 3]
+    z = pts[..., 2]
+    keep = clouds.mask[t, ::stride, ::stride] & np.isfinite(pts).all(-1) & (z > 0)
+    if edge_threshold > 0 and clouds.jump is not None:
+        keep &= ~(clouds.jump[t, ::stride, ::stride] > edge_threshold)
+    elif edge_threshold > 0:
+        keep &= ~depth_edges(np.where(keep, z, np.nan), edge_threshold, dilate=0)
+    if far_percentile < 100 and keep.any():
+        keep &= z <= np.percentile(z[keep], far_percentile)
+    return keep
 
 
 def frame_points(
@@ -159,16 +158,29 @@ def frame_points(
     ``edge_threshold`` (0: off; flying points between foreground and background) and without those farther
     than the ``far_percentile`` of the frame's depths (100: off). Jumps are between neighbouring pixels of
     the full-resolution map (``clouds.jump``), so the filter does not depend on the load-time stride."""
-    pts = np.asarray(clouds.points[t, ::stride, ::stride], np.float32)  # [h', w', 3]
-    z = pts[..., 2]
-    keep = clouds.mask[t, ::stride, ::stride] & np.isfinite(pts).all(-1) & (z > 0)
-    if edge_threshold > 0 and clouds.jump is not None:
-        keep &= ~(clouds.jump[t, ::stride, ::stride] > edge_threshold)
-    elif edge_threshold > 0:
-        keep &= ~depth_edges(np.where(keep, z, np.nan), edge_threshold, dilate=0)
-    if far_percentile < 100 and keep.any():
-        keep &= z <= np.percentile(z[keep], far_percentile)
-    return pts[keep], clouds.colors[t, ::stride, ::stride][keep]
+    keep = _frame_keep(clouds, t, stride, edge_threshold, far_percentile)
+    pts = np.asarray(clouds.points[t, ::stride, ::stride], np.float32)[keep]
+    return pts, clouds.colors[t, ::stride, ::stride][keep]
+
+
+def world_points(
+    clouds: FrameClouds,
+    poses: PoseScene,
+    t: int,
+    stride: int = 1,
+    edge_threshold: float = 0.0,
+    far_percentile: float = 100.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The points of :func:`frame_points` placed in the world of ``poses`` as ``gcrafter-poses`` places its
+    clouds (:func:`gcrafter.poses.fusion.fuse_point_maps`): the depth times ``depth_scale[t]``, back-projected
+    with the estimated ``K[t]`` (not the point map's own ``x, y``, which ``--optimize-focal`` corrects), moved
+    by ``c2w[t]``. Returns ``(points [N, 3] float32, colours [N, 3] uint8)``."""
+    keep = _frame_keep(clouds, t, stride, edge_threshold, far_percentile)
+    step = clouds.stride * stride  # full-resolution pixels between two drawn points
+    z = torch.from_numpy(np.asarray(clouds.points[t, ::stride, ::stride, 2], np.float64))  # [h', w']
+    K_grid = torch.tensor(np.asarray(poses.K, np.float64).reshape(-1, 4)[t]) / step  # pixel (i, j) = (i, j) * step
+    cam = depth_to_points(torch.where(torch.from_numpy(keep), z, 1.0), K_grid).numpy()[keep]  # [N, 3]
+    return to_world(cam, poses.c2w[t], float(poses.depth_scale[t])), clouds.colors[t, ::stride, ::stride][keep]
 
 
 def to_world(points: np.ndarray, c2w: np.ndarray, depth_scale: float = 1.0) -> np.ndarray:
