@@ -2,7 +2,7 @@
 
 Training batches come from :class:`~gcrafter.data.stream.TrainStream` (resampled, mixed, batched inside
 the workers), with exactly ``epoch_batches`` batches per epoch on every rank; validation batches from a
-fixed :class:`~gcrafter.data.stream.ValStream`. After the batch reaches the device,
+fixed :class:`~gcrafter.data.stream.ValStream`, dealt out to the ranks. After the batch reaches the device,
 ``on_after_batch_transfer`` makes depth from the handed-over codes (:func:`~gcrafter.data.decode.finish_depth`),
 makes ``rgb`` contiguous and adds ``batch["targets"] = make_targets(batch, representation)`` (see
 :mod:`gcrafter.data.targets`); the compact keys of the batch contract stay as they are.
@@ -266,9 +266,12 @@ class ShardDataModule(L.LightningDataModule):
             self._train_loader = None
 
     def val_stream(self) -> ValStream:
+        """The validation ``IterableDataset`` of this rank: its share of the fixed set (:class:`ValStream`)."""
         self.setup("validate")
+        rank, world = self._rank_world()
         return ValStream(self.val_sources, num_frames=self.val_frames, clips=self.val_clips,
-                         batch_size=self.val_batch_size, out_size=self.resolution, priors=self.priors)
+                         batch_size=self.val_batch_size, out_size=self.resolution, priors=self.priors, rank=rank,
+                         world_size=world)
 
     def val_dataloader(self):
         return DataLoader(self.val_stream(), batch_size=None, num_workers=0, pin_memory=self.pin_memory,

@@ -394,14 +394,25 @@ class ValStream(IterableDataset):
     """A fixed validation set: shards in order, no shuffle or resampling, the first ``clips`` clips (per source)
     of at least ``T`` frames, window = their first ``T`` frames, no augmentation. Sources take turns (the first
     clip of every source, then the second, ...), so a ``limit_val_batches`` cut still covers every dataset. Use
-    with ``num_workers=0``; every rank sees the same clips.
+    with ``num_workers=0``.
+
+    The set's batches are numbered in that order (``batch["val_index"]``, which seeds a task's validation noise,
+    so the scores do not depend on the number of ranks) and dealt out to the ranks: rank ``r`` of ``w`` takes
+    batches ``r, r + w, r + 2w, ...``, so each batch is scored once over all ranks. Every rank runs
+    ``ceil(n / w)`` batches (a sharded model's forward needs every rank, and Lightning syncs what every rank
+    logs): a rank left short by the last round, or by a batch of which nothing decoded, runs a copy of one of its
+    batches (the set's first when it has none) marked ``batch["val_pad"] = True``, which tasks run and do not score.
     """
 
     def __init__(self, sources: list[Source], num_frames: int = 1, clips: int = 4, batch_size: int = 1,
-                 out_size: tuple[int, int] | None = None, priors: str = "auto") -> None:
+                 out_size: tuple[int, int] | None = None, priors: str = "auto", rank: int = 0,
+                 world_size: int = 1) -> None:
         super().__init__()
         self.sources, self.T, self.clips = list(sources), max(1, int(num_frames)), int(clips)
         self.batch_size, self.out_size, self.priors = max(1, int(batch_size)), out_size, priors
+        self.rank, self.world_size = int(rank), max(1, int(world_size))
+        if not 0 <= self.rank < self.world_size:
+            raise ValueError(f"ValStream: rank must be in [0, world_size={self.world_size}), got {self.rank}")
 
     def _source_jobs(self, src: Source):
         taken = short = 0
@@ -434,13 +445,43 @@ class ValStream(IterableDataset):
                 else:
                     yield job
 
+    def _groups(self):
+        """The set's batches as lists of still-encoded jobs, in order."""
+        jobs = self._jobs()
+        while batch_jobs := [j for _, j in zip(range(self.batch_size), jobs)]:
+            yield batch_jobs
+
     def __iter__(self):
         filler = _Filler(self.out_size, "ignore" if self.priors == "ignore" else "auto")
-        jobs = self._jobs()
-        while True:
-            batch_jobs = [j for _, j in zip(range(self.batch_size), jobs)]
-            if not batch_jobs:
-                return
-            batch = filler.fill(batch_jobs, None, self.T)
-            if batch is not None:
-                yield batch
+        rank, world = self.rank, self.world_size
+        first, last_good, ran, n = None, None, 0, 0  # the set's first batch (encoded), this rank's latest decoded one
+        for i, group in enumerate(self._groups()):
+            n = i + 1
+            first = group if i == 0 else first
+            if i % world != rank:
+                continue  # another rank's batch: its encoded bytes are passed over
+            batch = filler.fill(group, None, self.T)
+            if batch is None:
+                continue  # nothing of it decoded (counted and logged); a stand-in follows at the end
+            batch["val_index"] = i
+            last_good = batch
+            ran += 1
+            yield batch
+        if world == 1:
+            return
+        owed = -(-n // world) - ran  # every rank runs ceil(n / w) batches
+        if owed and last_good is None and first is not None:  # none of its own: the set's first batch stands in
+            last_good = filler.fill(first, None, self.T)
+            if last_good is not None:
+                last_good["val_index"] = 0
+        if owed and last_good is None:
+            log.error("validation rank %d: no batch to run (none of its %d decoded), so it runs fewer than the other "
+                      "ranks, and a sharded model would wait for it", rank, owed)
+            return
+        for _ in range(owed):
+            yield _pad(last_good)
+
+
+def _pad(batch: dict) -> dict:
+    """A stand-in that keeps the ranks' validation batch counts equal: ``batch`` again, to be run, not scored."""
+    return {**batch, "val_pad": True}

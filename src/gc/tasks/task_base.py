@@ -148,6 +148,17 @@ class TrainTask(L.LightningModule):
 
     # -- validation metrics ----------------------------------------------------------------------------
 
+    def log_val_terms(self, metrics: dict, batch: dict, batch_size: int) -> bool:
+        """Log a validation batch's loss terms (epoch means, synced over ranks); returns whether to score it.
+
+        A stand-in batch (``batch["val_pad"]``, :class:`gcrafter.data.stream.ValStream`) logs the same keys with
+        weight 0: Lightning syncs a key only where every rank logged it, and the sums leave the stand-in out."""
+        scored = not batch.get("val_pad", False)
+        if not scored:
+            metrics = {k: torch.zeros_like(torch.as_tensor(v, dtype=torch.float32)) for k, v in metrics.items()}
+        self.log_dict(metrics, on_epoch=True, batch_size=batch_size if scored else 0, sync_dist=True)
+        return scored
+
     def log_video_metrics(self, metric, **log_kwargs) -> dict[str, torch.Tensor]:
         """Compute and reset a :mod:`gcrafter.metrics` video metric (already synchronised over ranks), log its
         means as ``val/<key>`` and ``val/nonfinite_pred`` (GT-valid pixels predicted NaN/inf, which the means leave

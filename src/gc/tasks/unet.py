@@ -265,21 +265,24 @@ class UNetTask(TrainTask):
         return self.guard_loss(loss)
 
     def validation_step(self, batch: dict, batch_idx: int) -> None:
-        # the same simulated prior and noise every validation, so validations compare
-        targets, inputs = self.encode(batch, torch.Generator().manual_seed(2000 + batch_idx))
-        gen = torch.Generator(device=inputs.target.device).manual_seed(1000 + batch_idx)  # same noise every validation
+        # the same simulated prior and noise every validation, for each batch of the set whatever rank runs it
+        index = int(batch.get("val_index", batch_idx))
+        targets, inputs = self.encode(batch, torch.Generator().manual_seed(2000 + index))
+        gen = torch.Generator(device=inputs.target.device).manual_seed(1000 + index)
         _, metrics = self.loss(inputs, "val", generator=gen)
-        B = int(inputs.target.shape[0])
-        self.log_dict(metrics, on_epoch=True, batch_size=B, sync_dist=True)
         latents = self.sample(inputs, generator=gen)
         if self.pmap_vae is None:
             disparity = self.decode_disparity(latents)  # [B, T, H, W]
+        else:
+            points, pred_mask = self.decode(latents)  # [B, T, H, W, 3], [B, T, H, W]
+        if not self.log_val_terms(metrics, batch, int(inputs.target.shape[0])):
+            return  # a stand-in that keeps the ranks' batch counts equal
+        if self.pmap_vae is None:
             self.val_disparity_metrics.update(disparity, targets["points"][..., 2].float(), targets["mask"],
                                               space="disparity")
             points = depth_to_points(1.0 / disparity.clamp_min(1e-3), batch["K"].float())  # shown, not scored
             pred_mask = torch.ones_like(targets["mask"])
         else:
-            points, pred_mask = self.decode(latents)
             self.val_metrics.update(points.float(), targets["points"].float(), targets["mask"])
         if batch_idx == 0:
             self.latest_visuals = first_clip_visuals(targets, points, pred_mask)

@@ -215,8 +215,8 @@ class PointMapVAETask(TrainTask):
     def validation_step(self, batch: dict, batch_idx: int) -> None:
         loss, metrics, out = self.step(batch, "val")
         targets = out["targets"]
-        B = int(targets["mask"].shape[0])
-        self.log_dict(metrics, on_epoch=True, batch_size=B, sync_dist=True)
+        if not self.log_val_terms(metrics, batch, int(targets["mask"].shape[0])):
+            return  # a stand-in that keeps the ranks' batch counts equal
         points, pred_mask = heads_to_points(out["heads"], self.representation)  # [B, T, H, W, 3], [B, T, H, W]
         self.val_metrics.update(points.float(), targets["points"].float(), targets["mask"])
         if batch_idx == 0:
