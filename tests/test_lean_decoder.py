@@ -12,14 +12,14 @@ import torch
 from benchmarks.full_size import RELEASED_PMAP_VAE_CONFIG
 from benchmarks.live_bytes import LiveBytes, fused_attention
 from gcrafter.models import PointMapVAE
-from gcrafter.models.tiny import pmap_vae_config
+from gcrafter.models.tiny import TINY_PMAP_VAE
 from gcrafter.pipeline.acceleration import lean_decoder, use_sdpa_attention
 
 
 @pytest.fixture(scope="module")
 def vae():
     torch.manual_seed(0)
-    model = PointMapVAE(**pmap_vae_config()).eval()
+    model = PointMapVAE(**TINY_PMAP_VAE).eval()
     use_sdpa_attention(model)
     return model
 

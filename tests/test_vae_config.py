@@ -58,7 +58,25 @@ def test_ablation_rows_compose(row, tmp_path):
     assert (m.representation, m.use_ms, m.temporal, m.latent_alignment) == ROWS[row]
     assert cfg.vae_ablation_name == row
     assert cfg.data.representation == m.representation
-    assert instantiate(cfg.pmap_vae)["in_channels"] == (5 if m.representation == "cuboid" else 4)
+    assert "in_channels" not in instantiate(cfg.pmap_vae)  # the task takes the channels from the representation
+
+
+@pytest.mark.parametrize("representation", ["decoupled", "cuboid"])
+def test_point_map_vae_channels_follow_the_representation(representation, tmp_path):
+    """One home for representation -> channels: a row sets model.representation only, the VAE follows."""
+    from gcrafter.models import representation_channels
+
+    cfg = compose_vae(["+experiment=vae_stage1", "preset=quickstart", f"model.representation={representation}",
+                       f"paths.root_dir={tmp_path}"])
+    task = instantiate(cfg.model)
+    want = representation_channels(representation)
+    assert task.pmap_vae.config.in_channels == want["in_channels"]
+    assert tuple(task.pmap_vae.config.out_channels) == want["out_channels"]
+    wrong = {"decoupled": 5, "cuboid": 4}[representation]  # given and contradicting: refused, naming the key
+    from hydra.errors import InstantiationException
+
+    with pytest.raises(InstantiationException, match="in_channels=.*do not fit model.representation"):
+        instantiate(cfg.model, pmap_vae={**instantiate(cfg.pmap_vae), "in_channels": wrong})
 
 
 def test_sweep_lists_the_five_rows(tmp_path):

@@ -4,7 +4,7 @@ _target_: gcrafter.tasks.vae.VAEStage1Task
 svd: ${svd}
 pmap_vae: ${pmap_vae}
 # Table 4 ablation axes (conf/vae_ablation/ sets them per row)
-representation: decoupled      # decoupled [imap, log z] (released) | cuboid [x/z, y/z, log z] (also set pmap_vae in/out channels)
+representation: decoupled      # decoupled [imap, log z] (released) | cuboid [x/z, y/z, log z]; pmap_vae channels follow it
 use_ms: true                   # multi-scale depth loss L_ms
 temporal: true                 # decoder temporal layers (false: purely per-frame decoder, temporal layers frozen off)
 latent_alignment: true         # L_identity (frozen SVD decoder of z_pmap vs the normalised disparity)

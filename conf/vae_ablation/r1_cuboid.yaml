@@ -6,6 +6,3 @@ model:
   use_ms: true
   temporal: false
   latent_alignment: true
-pmap_vae:
-  in_channels: 5                 # [x/z, y/z, log z, disparity, mask]
-  out_channels: [1, 1, 1, 1]     # heads: x/z, y/z, log z, mask logit

@@ -54,8 +54,9 @@ def svd_vae_config(**overrides) -> dict:
 
 
 def pmap_vae_config(**overrides) -> dict:
-    """Tiny point-map VAE kwargs (``PointMapVAE``)."""
-    return {**TINY_PMAP_VAE, **overrides}
+    """Tiny point-map VAE kwargs (``PointMapVAE``) for a config group: the channel counts left to the task, which
+    takes them from its representation (``representation_channels``), unless ``overrides`` give them."""
+    return {**{k: v for k, v in TINY_PMAP_VAE.items() if k not in ("in_channels", "out_channels")}, **overrides}
 
 
 def clip_config(**overrides) -> dict:

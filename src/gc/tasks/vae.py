@@ -37,8 +37,8 @@ class PointMapVAETask(TrainTask):
     """Shared forward, objective, validation metrics and export of both VAE stages.
 
     :param svd: ``svd`` config node (``dir`` or ``tiny_vae``).
-    :param pmap_vae: :class:`PointMapVAE` config kwargs (``in_channels``/``out_channels`` must match
-        ``representation``).
+    :param pmap_vae: :class:`PointMapVAE` config kwargs; ``in_channels``/``out_channels`` follow
+        ``representation`` (:func:`representation_channels`) where left out, and must match it where given.
     :param representation: ``decoupled`` (released) or ``cuboid`` (ablation).
     :param use_ms: multi-scale depth loss on/off (ablation).
     :param temporal: decoder temporal layers on/off (ablation; off = purely per-frame decoder).
@@ -124,6 +124,7 @@ class PointMapVAETask(TrainTask):
         if init_from is not None:
             vae = self.load_pmap_vae(init_from)
         else:
+            config = {**representation_channels(self.representation), **config}  # [N, C, H, W] in, one head each
             self.check_representation(config, "pmap_vae")
             vae = PointMapVAE(**config)
             vae.zero_temporal_side_taps()  # untrainable on single frames; stage 2 starts near the per-frame decoder
