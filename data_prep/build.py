@@ -22,6 +22,8 @@ import multiprocessing as mp
 import re
 import threading
 from collections import Counter
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -29,16 +31,23 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from data_prep.readers.base import RawFrame, Reader, SequenceRef, safe_name
+from data_prep.readers.base import CorruptFrame, RawFrame, Reader, SequenceRef, safe_name
 from data_prep.shards.codec import JPEG_QUALITY, PNG_COMPRESSION, SCHEMA_VERSION
 from data_prep.shards.manifest import read_manifest, sha256_file, write_json_atomic, write_manifest
 from data_prep.shards.writer import AtomicShardWriter, ClipRecord, encode_clip, json_frame_id
+from gcrafter.data.codec import intrinsics_ok
 from gcrafter.data.resample import crop_intrinsics_np, resample_depth, resample_rgb, zoom_crop
 from gcrafter.data.tario import index_path, write_index
 
-__all__ = ["BuildOptions", "BuildResult", "PlannedClip", "build", "cover_resize_frame", "plan_clips", "plan_shards"]
+__all__ = ["BuildOptions", "BuildResult", "PlannedClip", "WorkerDied", "build", "cover_resize_frame", "plan_clips",
+           "plan_shards"]
 
 log = logging.getLogger(__name__)
+
+
+class WorkerDied(RuntimeError):
+    """A ``--workers`` process died mid-build (e.g. the out-of-memory killer); finished shards are kept."""
+
 
 EMPTY_MASK = "empty_mask"  # skip reason: no valid depth pixel after resizing
 MAX_EXAMPLES = 20  # skipped-frame examples kept per reason in the manifest
@@ -178,7 +187,11 @@ def shard_fingerprint(args: dict, clips: list[PlannedClip]) -> str:
 def cover_resize_frame(frame: RawFrame, height: int, width: int) -> RawFrame:
     """Cover-resize + centre crop to ``height x width``: RGB area/bilinear, depth by the mask-aware rule of
     :func:`gcrafter.data.resample.resample_depth` (bilinear on smooth surfaces, never across a depth edge or
-    with an invalid pixel; the mask is the nearest sample's), exact K."""
+    with an invalid pixel; the mask is the nearest sample's), exact K. :class:`CorruptFrame` for intrinsics
+    that are not finite with positive focal lengths (a reader's bad camera file: skipped and counted)."""
+    if not intrinsics_ok(np.asarray(frame.K, dtype=np.float64).reshape(-1)):
+        raise CorruptFrame(f"frame {frame.frame_id}: intrinsics {np.asarray(frame.K).tolist()} must be "
+                           "(fx, fy, cx, cy) in pixels, finite, with fx, fy > 0")
     h, w = frame.depth.shape
     crop = zoom_crop(h, w, height, width)
     depth = resample_depth(frame.depth.astype(np.float32, copy=False), crop, mask=frame.mask)  # [h, w], 0 = invalid
@@ -338,6 +351,10 @@ def _run_task(task: tuple) -> ShardResult:
 
 
 def _run_pool(reader: Reader, tasks: list[tuple], opts: BuildOptions, bar: tqdm) -> list[ShardResult]:
+    """Build ``tasks`` in ``opts.workers`` spawned processes, one shard each at a time. A worker that dies
+    (killed: out of memory) raises :class:`WorkerDied` once the others stop (a ``multiprocessing.Pool`` would
+    wait forever for its shard); an error or Ctrl-C starts no further shard. Finished shards are kept, so a
+    rerun resumes."""
     ctx = mp.get_context("spawn")
     queue = ctx.Queue()
     done = threading.Event()
@@ -351,12 +368,38 @@ def _run_pool(reader: Reader, tasks: list[tuple], opts: BuildOptions, bar: tqdm)
 
     thread = threading.Thread(target=drain, daemon=True)
     thread.start()
+    todo, running = list(reversed(tasks)), {}
+    results, lost = [], []
     try:
-        with ctx.Pool(min(opts.workers, len(tasks)), initializer=_init_worker, initargs=(reader, queue, opts)) as pool:
-            results = list(pool.imap_unordered(_run_task, tasks))
+        with ProcessPoolExecutor(min(opts.workers, len(tasks)), mp_context=ctx, initializer=_init_worker,
+                                 initargs=(reader, queue, opts)) as pool:
+            try:
+                while todo and len(running) < opts.workers:  # no shard waits queued: nothing to cancel later
+                    task = todo.pop()
+                    running[pool.submit(_run_task, task)] = task[0].name
+                while running:
+                    finished, _ = wait(running, return_when=FIRST_COMPLETED)
+                    for future in finished:
+                        name = running.pop(future)
+                        try:
+                            results.append(future.result())
+                        except BrokenProcessPool:
+                            lost.append(name)
+                        if todo and not lost:
+                            task = todo.pop()
+                            running[pool.submit(_run_task, task)] = task[0].name
+            except BaseException:  # a worker's error (a full disk) or Ctrl-C: the running shards end, no new one
+                pool.shutdown(wait=True, cancel_futures=True)
+                raise
     finally:
         done.set()
         thread.join(timeout=5)
+    if lost:
+        lost += [task[0].name for task in todo]
+        raise WorkerDied(f"a build worker process died (killed, e.g. out of memory) with {len(lost)} shards "
+                         f"unfinished ({', '.join(sorted(lost)[:3])}{', ...' if len(lost) > 3 else ''} in "
+                         f"{tasks[0][0].parent}); the {len(results)} shards finished are kept: rerun the same "
+                         "command to resume (with fewer --workers if memory ran out)")
     return results
 
 

@@ -13,7 +13,7 @@ import json
 import sys
 from pathlib import Path
 
-from data_prep.build import BuildOptions, BuildResult, build
+from data_prep.build import BuildOptions, BuildResult, WorkerDied, build
 from data_prep.readers import DATASETS, LayoutError, get_reader
 
 
@@ -109,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"error: {args.dataset}: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
-    except OSError as exc:  # a folder that cannot be listed, a full disk: one line naming the path, no traceback
+    except (OSError, WorkerDied) as exc:  # a folder that cannot be listed, a full disk, a killed worker: one line
         print(f"error: {args.dataset}: {exc}", file=sys.stderr)
         return 1
     print_summary(result, Path(args.out) / reader.name)

@@ -2,7 +2,9 @@
 
 PATH is one dataset folder (holding *.tar) or a root of several. Shards built by this version of data_prep
 already have ``<shard>.tar.index.json``; this command adds it to shards built before, or to shards copied
-without it. Training reads a shard without an index too, but whole (every member's bytes).
+without it. Training reads a shard without an index too, but whole (every member's bytes). A shard that
+its folder's manifest.json lists with another size or SHA-256 (a copy cut short, which reads as a valid,
+shorter tar) is named and not indexed: rebuild it.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import sys
 from pathlib import Path
 
 from data_prep.inspection import command_dataset_dirs
+from data_prep.shards.manifest import read_manifest, sha256_file
 from gcrafter.data.tario import index_path, write_index
 
 
@@ -27,21 +30,55 @@ def _current(tar: Path) -> bool:
         return False
 
 
+def _records(folder: Path) -> dict[str, dict]:
+    """``{shard name: manifest record}`` of a dataset folder (empty without a readable manifest)."""
+    try:
+        manifest = read_manifest(folder) or {}
+    except ValueError as exc:
+        print(f"warning: {exc}; indexing its shards without checking them against it", file=sys.stderr)
+        return {}
+    return {r["name"]: r for r in manifest.get("shards", []) if isinstance(r, dict) and "name" in r}
+
+
+def _mismatch(tar: Path, record: dict | None) -> str | None:
+    """Why ``tar`` is not the file its manifest record describes (size, SHA-256), or None."""
+    if not record or "sha256" not in record:
+        return None
+    size = tar.stat().st_size
+    if size != record.get("bytes"):
+        return f"{size} bytes, its manifest.json record {record.get('bytes')}"
+    return None if sha256_file(tar) == record["sha256"] else "its SHA-256 differs from its manifest.json record"
+
+
 def run(args: argparse.Namespace) -> int:
     folders = command_dataset_dirs(args.path)
     if folders is None:
         return 2
     written = kept = failed = 0
-    for tar in (t for folder in folders for t in sorted(folder.glob("*.tar"))):
-        if _current(tar):
-            kept += 1
-            continue
-        try:
-            write_index(tar)
-        except Exception as exc:  # an unreadable tar: named, the others are still indexed
-            print(f"error: {tar}: cannot index ({exc})", file=sys.stderr)
-            failed += 1
-            continue
-        written += 1
+    for folder in folders:
+        records = _records(folder)
+        for tar in sorted(folder.glob("*.tar")):
+            if _current(tar):
+                kept += 1
+                continue
+            why = _mismatch(tar, records.get(tar.name))
+            if why is not None:  # a copy cut short reads as a valid, shorter tar: indexing it would hide the loss
+                print(f"error: {tar}: not indexed: {why} (damaged or changed since it was built); rebuild it with "
+                      "the same `python -m data_prep build` command (complete shards are kept)", file=sys.stderr)
+                failed += 1
+                continue
+            written_now = _index(tar)
+            written += written_now
+            failed += not written_now
     print(f"member indexes: {written} written, {kept} already current, {failed} unreadable shards")
     return 1 if failed else 0
+
+
+def _index(tar: Path) -> bool:
+    """Write ``tar``'s member index; False (named on stderr) when it cannot be read."""
+    try:
+        write_index(tar)
+    except Exception as exc:  # an unreadable tar: named, the others are still indexed
+        print(f"error: {tar}: cannot index ({exc})", file=sys.stderr)
+        return False
+    return True

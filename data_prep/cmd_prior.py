@@ -6,6 +6,8 @@ per frame (the released intrinsic fit) and meta.prior.model. Shards are rewritte
 manifest updated after each; a rerun skips shards whose samples already hold this model's prior (resumable).
 `synthetic` is a simulated prior made from the ground truth (tests and quickstart), never a real model's output.
 Samples that cannot be decoded keep no prior; they are counted in the manifest's "prior" section and logged.
+A shard that cannot be read whole (truncated, not a tar) is left as it is, named on stderr and listed in
+"prior.unreadable_shards"; the others still get their priors, and the exit code is 1.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import argparse
 import json
 import logging
 import sys
+import tarfile
 import time
 import zlib
 from pathlib import Path
@@ -36,7 +39,13 @@ from data_prep.shards.codec import (
     encode_meta,
     member,
 )
-from data_prep.shards.manifest import MANIFEST, read_manifest, shard_record, totals, write_json_atomic
+from data_prep.shards.manifest import (
+    MANIFEST,
+    read_manifest,
+    shard_record,
+    totals,
+    write_json_atomic,
+)
 from data_prep.shards.writer import AtomicShardWriter
 from gcrafter.models.priors import get_prior, prior_name, to_stored
 
@@ -144,9 +153,27 @@ def _frames(sample: dict) -> int:
         return 0
 
 
-def process_shard(path: Path, prior, model_name: str, args: argparse.Namespace, bar, skipped: dict) -> int:
-    """Rewrite one shard with priors; returns how many samples hold a prior. Skips a shard already done."""
-    samples = list(_samples(path))  # read fully before the atomic rewrite of the same path
+class UnreadableShard(OSError):
+    """A shard that cannot be read whole (truncated, not a tar, missing): left as it is, named and counted."""
+
+
+_REBUILD = "rebuild it with the same `python -m data_prep build` command (complete shards are kept), then rerun prior"
+
+
+def process_shard(path: Path, prior, model_name: str, args: argparse.Namespace, bar, skipped: dict,
+                  record: dict | None = None) -> int:
+    """Rewrite one shard with priors; returns how many samples hold a prior. Skips a shard already done.
+    :class:`UnreadableShard` (the file untouched) when the shard cannot be read whole or holds other samples
+    than its manifest ``record`` says (fewer samples: a copy cut short at a sample boundary reads as a valid,
+    shorter tar, and rewriting it would record the loss as the shard's new contents)."""
+    try:
+        samples = list(_samples(path))  # read fully before the atomic rewrite of the same path
+    except (tarfile.TarError, OSError, ValueError) as exc:
+        detail = " ".join(str(exc.args[0] if exc.args else exc).split())
+        raise UnreadableShard(f"{path}: cannot be read ({type(exc).__name__}: {detail}); {_REBUILD}") from exc
+    if record is not None and len(samples) != record.get("samples", len(samples)):
+        raise UnreadableShard(f"{path}: holds {len(samples)} samples, its {MANIFEST} record {record['samples']} "
+                              f"(cut short or changed since it was written); {_REBUILD}")
     if not args.overwrite and samples and all(_has_prior(s, model_name) for s in samples):
         bar.update(len(samples))
         return len(samples)
@@ -206,17 +233,28 @@ def run(args: argparse.Namespace) -> int:
     with_prior = 0
     prior_info = {"model": model_name, "args": {"model": args.model, "checkpoint": args.checkpoint,
                                                 "seed": args.seed, "options": parse_options(args.option)}}
+    unreadable = []  # shards left as they are (named on stderr, counted in the manifest's prior section)
     with tqdm(total=total, desc=f"prior {args.model}", unit="clip", disable=args.no_progress) as bar:
         for rec in shards:
             path = dataset_dir / rec["name"]
             if not path.is_file():
                 print(f"error: {path}: listed in {MANIFEST} but missing", file=sys.stderr)
                 return 2
-            done = process_shard(path, prior, model_name, args, bar, skipped)
+            try:
+                done = process_shard(path, prior, model_name, args, bar, skipped, rec)
+            except UnreadableShard as exc:  # one damaged shard never ends a run over all the others
+                print(f"error: {exc}", file=sys.stderr)
+                unreadable.append(rec["name"])
+                bar.update(rec["samples"])
+                continue
             with_prior += done
             prior_info.update(samples=with_prior, skipped={"total": sum(skipped.values()), "reasons": dict(skipped)},
-                              updated=time.strftime("%Y-%m-%dT%H:%M:%S"))
+                              unreadable_shards=list(unreadable), updated=time.strftime("%Y-%m-%dT%H:%M:%S"))
             update_manifest(dataset_dir, manifest, shard_record(path, rec["samples"], rec["frames"]), prior_info)
+    if unreadable:  # also when no later shard rewrote the manifest
+        manifest["prior"] = {**prior_info, "unreadable_shards": list(unreadable)}
+        write_json_atomic(dataset_dir / MANIFEST, manifest)
     print(f"{dataset_dir}: prior '{model_name}' stored for {with_prior}/{total} clips in {len(shards)} shards"
-          + (f"; {sum(skipped.values())} clips without prior ({skipped})" if skipped else ""))
-    return 0 if with_prior > 0 or total == 0 else 1
+          + (f"; {sum(skipped.values())} clips without prior ({skipped})" if skipped else "")
+          + (f"; {len(unreadable)} unreadable shards left without prior ({', '.join(unreadable)})" if unreadable else ""))
+    return 0 if (with_prior > 0 or total == 0) and not unreadable else 1

@@ -11,7 +11,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from data_prep.build import build
+from data_prep.build import WorkerDied, build
 from data_prep.cmd_build import add_common_arguments, options_from_args, print_summary
 from data_prep.synthetic import SyntheticReader
 
@@ -36,4 +36,7 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"error: synthetic: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
+    except (OSError, WorkerDied) as exc:  # a full disk, a killed worker: one line naming the path, no traceback
+        print(f"error: synthetic: {exc}", file=sys.stderr)
+        return 1
     return 0

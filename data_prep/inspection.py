@@ -1,6 +1,7 @@
 """Statistics and a contact sheet of schema-v1 shard sets (``python -m data_prep inspect PATH``).
 
-Every unreadable shard (tar error, stale member index) and every unreadable member found is named in
+Every unreadable shard (tar error, stale member index), every shard that is not as ``manifest.json`` lists it
+(missing, another size; with ``verify`` another SHA-256) and every unreadable member found is named in
 ``DatasetStats.unreadable``; the sheet is drawn from samples whose first frame decodes. ``verify=True``
 also reads and decodes every member of every sample (each read is CRC-checked against the member index).
 """
@@ -16,12 +17,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from data_prep.shards.manifest import read_manifest
+from data_prep.shards.manifest import read_manifest, sha256_file
 from gcrafter.data.codec import decode_depth_png, decode_rgb_jpeg, member
 from gcrafter.data.decode import decode_window, sample_meta
 from gcrafter.data.tario import member_bytes, tar_samples
 
-__all__ = ["DatasetStats", "contact_sheet", "dataset_dirs", "inspect_dataset", "render_sheet"]
+__all__ = ["DatasetStats", "contact_sheet", "dataset_dirs", "inspect_dataset", "manifest_mismatches", "render_sheet"]
 
 
 def dataset_dirs(path: str | Path) -> list[Path]:
@@ -137,6 +138,22 @@ def unreadable_members(sample: dict, positions) -> list[str]:
     return out
 
 
+def manifest_mismatches(folder: Path, manifest: dict | None, verify: bool = False) -> list[str]:
+    """``"<shard>: reason"`` for each shard the manifest lists that is missing or has another size (a copy cut
+    short at a sample boundary reads as a valid, shorter tar); ``verify`` also compares SHA-256."""
+    out = []
+    for rec in (manifest or {}).get("shards", []):
+        path = folder / str(rec.get("name"))
+        if not path.is_file():
+            out.append(f"{path}: listed in manifest.json but missing")
+        elif path.stat().st_size != rec.get("bytes"):
+            out.append(f"{path}: {path.stat().st_size} bytes, its manifest.json record {rec.get('bytes')} (cut short "
+                       "or changed since it was built)")
+        elif verify and rec.get("sha256") and sha256_file(path) != rec["sha256"]:
+            out.append(f"{path}: its SHA-256 differs from its manifest.json record (changed since it was built)")
+    return out
+
+
 def inspect_dataset(folder: str | Path, keep_samples: int = 4, verify: bool = False) -> tuple[DatasetStats, list[dict]]:
     """Read every ``meta.json`` of a dataset folder; returns the statistics and up to ``keep_samples`` raw
     samples spread over the shards whose first frame decodes (for the contact sheet). ``verify``: also read
@@ -148,6 +165,9 @@ def inspect_dataset(folder: str | Path, keep_samples: int = 4, verify: bool = Fa
     except ValueError as exc:  # a damaged manifest.json is named; the shards are still read
         stats.broken["manifest"] += 1
         stats.unreadable.append(str(exc))
+    for problem in manifest_mismatches(folder, stats.manifest, verify):
+        stats.broken["not as in manifest"] += 1
+        stats.unreadable.append(problem)
     shards = sorted(folder.glob("*.tar"))
     per_shard = max(1, math.ceil(keep_samples / max(len(shards), 1)))
     kept: list[dict] = []

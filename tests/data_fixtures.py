@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import signal
 from pathlib import Path
 
 import numpy as np
@@ -28,7 +30,9 @@ class FakeReader(Reader):
     """``n_seq`` sequences of ``n_frames`` frames at ``height x width``.
 
     ``corrupt``: ``{(seq, frame): exception}`` raised by ``load_frame``; ``empty``: frames with no valid pixel;
-    ``interrupt_at``: a ``(seq, frame)`` that raises ``KeyboardInterrupt`` (a killed build).
+    ``interrupt_at``: a ``(seq, frame)`` that raises ``KeyboardInterrupt`` (a killed build); ``kill_at``: a
+    ``(seq, frame)`` whose loading SIGKILLs its own process (a build worker killed for memory; only with
+    ``workers > 1``). Neither is a reader option, so the shards' fingerprints ignore them.
     The top-left 3x3 pixels of every frame are invalid (a hole), and so is the depth of frame pixels whose
     ``(u + v) % 7 == 0`` (sparse holes).
     """
@@ -39,13 +43,15 @@ class FakeReader(Reader):
     layout = "<root>/fake.txt"
 
     def __init__(self, root, split: str = "train", n_seq: int = 2, n_frames: int = 10, height: int = 30,
-                 width: int = 50, video: bool = True, corrupt=None, empty=(), interrupt_at=None) -> None:
+                 width: int = 50, video: bool = True, corrupt=None, empty=(), interrupt_at=None,
+                 kill_at=None) -> None:
         super().__init__(root, split, n_seq=n_seq, n_frames=n_frames, height=height, width=width)
         self.n_seq, self.n_frames, self.h, self.w = n_seq, n_frames, height, width
         self.video = video
         self.corrupt = dict(corrupt or {})
         self.empty = set(empty)
         self.interrupt_at = interrupt_at
+        self.kill_at = kill_at
         self.options["video"] = video
 
     def check_layout(self) -> None:
@@ -58,6 +64,8 @@ class FakeReader(Reader):
         i, f = seq.extra["i"], int(frame_id)
         if (i, f) == self.interrupt_at:
             raise KeyboardInterrupt("simulated kill")
+        if (i, f) == self.kill_at:
+            os.kill(os.getpid(), signal.SIGKILL)
         if (i, f) in self.corrupt:
             raise self.corrupt[(i, f)]
         depth = fake_depth(i, f, self.h, self.w)

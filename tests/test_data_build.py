@@ -4,14 +4,18 @@ from __future__ import annotations
 
 import json
 import logging
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 import webdataset as wds
 
+from data_prep import cmd_build
 from data_prep.__main__ import main as data_prep_main
-from data_prep.build import BuildOptions, build
+from data_prep.build import BuildOptions, WorkerDied, build
 from data_prep.readers.base import CorruptFrame
 from data_prep.shards.codec import decode_depth, decode_depth_png
 from gcrafter.geometry import cover_crop_params
@@ -179,3 +183,63 @@ def test_build_rejects_bad_options(tmp_path):
         build(reader, tmp_path / "o", BuildOptions(clip_len=0, progress=False))
     with pytest.raises(ValueError, match="--split"):
         build(reader, tmp_path / "o", BuildOptions(split="a.b", progress=False))
+
+
+class _BadCameraReader(FakeReader):
+    """Frames (0, 1) and (1, 2) come with a NaN focal length and a zero one (a broken camera file)."""
+
+    def load_frame(self, seq, frame_id):
+        frame = super().load_frame(seq, frame_id)
+        bad = {(0, 1): [np.nan, 20.0, 10.0, 8.0], (1, 2): [0.0, 0.0, 10.0, 8.0]}.get((seq.extra["i"], int(frame_id)))
+        if bad is not None:
+            frame.K = np.array(bad)
+        return frame
+
+
+def test_frames_with_impossible_intrinsics_are_skipped_and_counted(tmp_path):
+    reader = _BadCameraReader(make_root(tmp_path), n_seq=2, n_frames=4)
+    res = build(reader, tmp_path / "o", BuildOptions(clip_len=4, height=16, width=32, shard_frames=8, progress=False))
+    assert res.skipped == {"CorruptFrame": 2}
+    examples = res.manifest["splits"]["train"]["skipped_examples"]["CorruptFrame"]
+    assert any("fake/seq.0@1" in e and "intrinsics" in e for e in examples)
+
+    def strict(name):  # meta.json is strict JSON: NaN / Infinity are not numbers there
+        raise ValueError(f"non-standard JSON constant {name}")
+
+    samples = _samples(tmp_path / "o" / "fake")
+    assert [s["__key__"] for s in samples] == ["seq_0/000000", "seq_0/000002", "seq_1/000000", "seq_1/000003"]
+    for s in samples:
+        for fx, fy, cx, cy in json.loads(s["meta.json"], parse_constant=strict)["K"]:
+            assert np.isfinite([fx, fy, cx, cy]).all() and fx > 0 and fy > 0
+
+
+def _killed_build(out, workers: int) -> subprocess.CompletedProcess:
+    """A build of 4 one-shard sequences whose worker building shard 1 is SIGKILLed (out of memory), in a child
+    process: a hang would otherwise hang the test run."""
+    code = ("import sys; from pathlib import Path; from data_prep.build import BuildOptions; "
+            "from tests.data_fixtures import build_fake; "
+            f"build_fake(Path({str(out)!r}), out=Path({str(out / 'shards')!r}), n_seq=4, n_frames=8, kill_at=(1, 2), "
+            f"opts=BuildOptions(clip_len=4, height=16, width=32, shard_frames=8, workers={workers}, progress=False))")
+    return subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).resolve().parents[1], capture_output=True,
+                          text=True, timeout=120)
+
+
+def test_a_killed_worker_ends_the_build_and_a_rerun_resumes(tmp_path):
+    proc = _killed_build(tmp_path, workers=2)  # multiprocessing.Pool waited for the dead worker's shard forever
+    assert proc.returncode != 0 and "WorkerDied" in proc.stderr and "rerun the same command" in proc.stderr
+    folder = tmp_path / "shards" / "fake"
+    assert "train-000001.tar" not in {p.name for p in folder.glob("*.tar")}  # the killed worker's shard
+    res = build_fake(tmp_path, n_seq=4, n_frames=8)  # the rerun: finished shards reused, the others built
+    assert res.built + res.reused == 4 and res.built >= 1 and not list(folder.glob(".*tmp*"))
+    build_fake(tmp_path, out=tmp_path / "ref", n_seq=4, n_frames=8)
+    assert _shas(folder) == _shas(tmp_path / "ref" / "fake")
+
+
+def test_cli_reports_a_killed_worker_in_one_line(tmp_path, monkeypatch, capsys):
+    def killed(*args, **kwargs):
+        raise WorkerDied("a build worker process died (killed, e.g. out of memory); rerun the same command")
+
+    monkeypatch.setattr(cmd_build, "build", killed)
+    rc = data_prep_main(["build", "tartanair", "--root", str(tmp_path), "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err.strip()
+    assert rc == 1 and len(err.splitlines()) == 1 and err.startswith("error: tartanair: a build worker")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import tarfile
 
 import numpy as np
@@ -22,6 +23,7 @@ from data_prep.shards.codec import (
     depth_range,
     encode_depth,
     encode_depth_png,
+    encode_meta,
     encode_rgb_jpeg,
     validate_meta,
 )
@@ -160,3 +162,18 @@ def test_manifest_contents_and_split_merge(tmp_path):
     assert m["totals"] == {"shards": 2, "samples": 3, "frames": 9, "bytes": 150}
     assert m["skipped"] == {"total": 3, "reasons": {"CorruptFrame": 2, "empty_mask": 1}}
     assert m["splits"]["train"]["totals"]["frames"] == 6 and m["splits"]["val"]["skipped"]["total"] == 0
+
+
+def test_meta_refuses_impossible_intrinsics_and_non_json_numbers():
+    meta = {"schema": 1, "dataset": "d", "sequence": "s", "frame_ids": [0, 1], "height": 2, "width": 2,
+            "K": [[1, 1, 0.5, 0.5], [1, 1, 0.5, 0.5]], "metric": True, "depth_range": [1.0, 2.0], "video": True}
+    for bad in ([math.nan, 1, 0.5, 0.5], [1, math.inf, 0.5, 0.5], [0, 0, 0.5, 0.5], [1, 1, math.nan, 0.5]):
+        broken = {**meta, "K": [meta["K"][0], bad]}
+        with pytest.raises(ValueError, match="'K' of frame 1"):
+            encode_meta(broken)
+        with pytest.raises(CorruptMember, match="'K' of frame 1"):  # a shard written before the check
+            decode_meta(json.dumps(broken).encode(), "x/meta.json")
+    with pytest.raises(ValueError, match="depth_range"):
+        validate_meta({**meta, "depth_range": [1.0, math.inf]})
+    with pytest.raises(ValueError, match="strict JSON"):  # an extra key: never written as NaN
+        encode_meta({**meta, "poses": [[math.nan]]})

@@ -72,3 +72,28 @@ def test_inspect_names_unreadable_shards_and_members_and_draws_the_readable(tmp_
     assert data_prep_main(["inspect", str(folder), "--sheet", str(sheet), "--samples", "3"]) == 0
     out = capsys.readouterr().out  # without --verify: the drawn frame's JPEG and the bad shard are still named
     assert "seq_0/000000.000.rgb.jpg" in out and "train-000009.tar" in out and "002.depth.png" not in out
+
+
+def test_inspect_names_shards_that_are_not_as_the_manifest_lists_them(tmp_path, capsys):
+    import tarfile
+
+    build_fake(tmp_path, n_seq=3, n_frames=8)  # 3 shards of two 4-frame clips
+    folder = tmp_path / "shards" / "fake"
+    short, changed, gone = sorted(folder.glob("train-*.tar"))
+    members = tarfile.open(short).getmembers()
+    second = next(m.name.split(".")[0] for m in members if m.name.split(".")[0] != members[0].name.split(".")[0])
+    cut = min(m.offset for m in members if m.name.split(".")[0] == second)
+    size = short.stat().st_size
+    short.write_bytes(short.read_bytes()[:cut])  # a copy cut short: a valid tar holding only the first clip
+    index_path(short).unlink()  # ... without its index, so it reads (shorter) without an error
+    data = bytearray(changed.read_bytes())
+    data[-100] ^= 0xFF  # same size, other bytes (in the end-of-archive zero blocks: no member changes)
+    changed.write_bytes(bytes(data))
+    gone.unlink()
+    sheet = str(tmp_path / "sheet.png")
+    assert data_prep_main(["inspect", str(folder), "--sheet", sheet]) == 0
+    out = capsys.readouterr().out
+    assert f"unreadable: {short}: {cut} bytes, its manifest.json record {size}" in out
+    assert f"unreadable: {gone}: listed in manifest.json but missing" in out and str(changed) not in out
+    assert data_prep_main(["inspect", str(folder), "--sheet", sheet, "--verify"]) == 0
+    assert f"unreadable: {changed}: its SHA-256 differs from its manifest.json record" in capsys.readouterr().out

@@ -170,3 +170,24 @@ def test_an_index_without_the_image_check_leaves_every_image_to_be_checked(shard
     index_path(old).write_text(json.dumps(index))
     sample = next(iter(tar_samples([{"url": str(old)}], lambda e: True)))
     assert isinstance(sample["000.rgb.jpg"], LazyMember) and not known_complete(sample["000.rgb.jpg"])
+
+
+def test_data_prep_index_refuses_a_shard_cut_short_at_a_sample_boundary(shards, tmp_path, capsys):
+    import tarfile
+
+    folder = tmp_path / "fake"
+    shutil.copytree(shards / "fake", folder)
+    short, whole = _urls(tmp_path)
+    for url in (short, whole):
+        index_path(url).unlink()  # copies without their indexes
+    members = tarfile.open(short).getmembers()
+    second = next(m.name.split(".")[0] for m in members if m.name.split(".")[0] != members[0].name.split(".")[0])
+    cut = min(m.offset for m in members if m.name.split(".")[0] == second)
+    data = open(short, "rb").read()
+    open(short, "wb").write(data[:cut])  # a valid tar holding only the first sample
+    assert len(_reference([short])) == 1
+    assert data_prep_main(["index", str(folder)]) == 1
+    captured = capsys.readouterr()
+    assert f"{short}: not indexed: {cut} bytes, its manifest.json record {len(data)}" in captured.err
+    assert "1 written, 0 already current, 1 unreadable" in captured.out
+    assert not index_path(short).exists() and index_path(whole).exists()  # never read as if whole

@@ -38,6 +38,7 @@ __all__ = [
     "encode_meta",
     "encode_rgb_jpeg",
     "factor_lut",
+    "intrinsics_ok",
     "member",
     "validate_meta",
 ]
@@ -192,9 +193,13 @@ def decode_rgb_jpeg(data: bytes, known_complete: bool = False) -> np.ndarray:
 
 
 def encode_meta(meta: dict) -> bytes:
-    """``meta.json`` bytes (sorted keys, compact, UTF-8) after :func:`validate_meta`."""
+    """``meta.json`` bytes (sorted keys, compact, UTF-8, strict JSON: no NaN / Infinity) after
+    :func:`validate_meta`."""
     validate_meta(meta)
-    return json.dumps(meta, sort_keys=True, separators=(",", ":")).encode("utf-8")
+    try:
+        return json.dumps(meta, sort_keys=True, separators=(",", ":"), allow_nan=False).encode("utf-8")
+    except ValueError as exc:  # a non-finite number outside the keys validate_meta checks
+        raise ValueError(f"meta of {meta.get('sequence')!r}: {exc} (meta.json is strict JSON)") from exc
 
 
 def decode_meta(data: bytes, where: str = "meta.json") -> dict:
@@ -208,6 +213,27 @@ def decode_meta(data: bytes, where: str = "meta.json") -> dict:
     except ValueError as exc:
         raise CorruptMember(f"{where}: {exc}") from exc
     return meta
+
+
+def intrinsics_ok(K) -> bool:
+    """True when ``K = (fx, fy, cx, cy)`` (pixels) is four finite numbers with ``fx, fy > 0``."""
+    try:
+        fx, fy, cx, cy = (float(v) for v in K)
+    except (TypeError, ValueError):
+        return False
+    return fx > 0 and fy > 0 and fx < math.inf and fy < math.inf and math.isfinite(cx) and math.isfinite(cy)
+
+
+def _all_intrinsics_ok(Ks) -> bool:
+    """:func:`intrinsics_ok` for every row of ``Ks [T, 4]``: in Python for a few rows, else in one numpy test
+    (a 150-frame clip in tens of microseconds)."""
+    if len(Ks) <= 8:
+        return all(intrinsics_ok(k) for k in Ks)
+    try:
+        a = np.asarray(Ks, dtype=np.float64)  # [T, 4]
+    except (TypeError, ValueError):
+        return False
+    return a.ndim == 2 and a.shape[1] == 4 and bool(np.isfinite(a).all() and (a[:, :2] > 0).all())
 
 
 def validate_meta(meta: dict) -> None:
@@ -224,9 +250,12 @@ def validate_meta(meta: dict) -> None:
         raise ValueError(f"meta 'frame_ids' must list 1-1000 frames, got {n}")
     if len(meta["K"]) != n or any(len(k) != 4 for k in meta["K"]):
         raise ValueError(f"meta 'K' must hold one [fx, fy, cx, cy] per frame ({n}), got {len(meta['K'])}")
+    if not _all_intrinsics_ok(meta["K"]):
+        t = next(t for t, k in enumerate(meta["K"]) if not intrinsics_ok(k))
+        raise ValueError(f"meta 'K' of frame {t} must be finite with fx, fy > 0 (pixels), got {meta['K'][t]}")
     dr = meta["depth_range"]
-    if len(dr) != 2 or not (0 < dr[0] <= dr[1]):
-        raise ValueError(f"meta 'depth_range' must be [dmin, dmax] with 0 < dmin <= dmax, got {dr}")
+    if len(dr) != 2 or not (0 < dr[0] <= dr[1] < math.inf):
+        raise ValueError(f"meta 'depth_range' must be [dmin, dmax] with 0 < dmin <= dmax, finite, got {dr}")
     if "prior" in meta:
         prior = meta["prior"]
         for k in ("depth_range", "nf", "model"):
