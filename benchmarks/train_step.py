@@ -50,10 +50,16 @@ CONF = Path(__file__).resolve().parents[1] / "conf"
 
 
 def stage_precision(stage: str) -> str:
-    """``stage.precision`` of the stage's experiment file: what it trains in on GPUs (``32-true``, ``bf16-mixed``)."""
-    from omegaconf import OmegaConf
+    """``stage.precision`` of the stage's composed experiment (the experiment file is a diff of ``train.yaml``):
+    what it trains in on GPUs (``32-true``, ``bf16-mixed``)."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
 
-    return str(OmegaConf.load(CONF / "experiment" / f"{EXPERIMENTS[stage]}.yaml").stage.precision)
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        cfg = compose(config_name="train", overrides=[f"+experiment={EXPERIMENTS[stage]}"])
+    GlobalHydra.instance().clear()
+    return str(cfg.stage.precision)
 TINY_FRAMES = {"vae1": (1, 2), "vae2": (4, 1), "unet1": (4, 1), "unet2": (8, 1)}
 
 

@@ -23,7 +23,7 @@ def test_memory_rows_of_a_vae_and_a_unet_stage():
     key = {(r["stage"], r["checkpointing"], r["precision"]): r for r in rows}
     assert set(key) == {("vae2", c, "fp32") for c in (False, True)} | {
         ("unet2", c, p) for c in (False, True) for p in ("fp32", "bf16-mixed")}
-    assert {r["trains_in"] for r in rows if r["stage"] == "vae2"} == {"32-true"}  # conf/experiment/vae_stage2.yaml
+    assert {r["trains_in"] for r in rows if r["stage"] == "vae2"} == {"32-true"}  # stage.precision, composed (conf/train.yaml)
     assert {r["trains_in"] for r in rows if r["stage"] == "unet2"} == {"bf16-mixed"}
     assert key["vae2", True, "fp32"]["peak_gib"] < key["vae2", False, "fp32"]["peak_gib"]
     for ck in (False, True):
