@@ -19,6 +19,7 @@ from gcrafter.viewer.scene import (
     default_point_size,
     depth_colors,
     even_subset,
+    frustum_scale,
     thumbnail,
     to_world,
     viewer_frustum_size,
@@ -102,6 +103,18 @@ def test_frame_points_stride_and_filters():
     assert (near[:, 2] <= 4.0).all() and len(near) == len(pts)
     few, _ = frame_points(clouds, 1, far_percentile=5.0)  # the box is 12 of the 180 points
     assert (few[:, 2] == 2.0).all()
+
+
+@pytest.mark.parametrize("fov, aspect", [(math.radians(60), 2.0), (1.2, 16 / 9), (0.3, 0.75)])
+def test_viewer_frusta_are_as_deep_as_asked(fov, aspect):
+    """viser sizes a frustum to a fixed volume; frustum_scale gives the scale at which viser's own canonical
+    depth (its client's formula) times the scale is the wanted depth, as the GLB export draws it."""
+    import types
+
+    import viser
+
+    canonical = viser.CameraFrustumHandle.compute_canonical_frustum_size(types.SimpleNamespace(fov=fov, aspect=aspect))
+    assert canonical[2] * frustum_scale(0.7, fov, aspect) == pytest.approx(0.7, rel=1e-9)
 
 
 def test_world_transform_and_cameras():

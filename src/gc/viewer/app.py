@@ -20,6 +20,7 @@ from .scene import (
     camera_fov,
     default_point_size,
     frame_points,
+    frustum_scale,
     viewer_frustum_size,
     world_points,
 )
@@ -111,7 +112,8 @@ class Viewer:
             fov, aspect = camera_fov(self.K, H, W)
             self._fov, self._aspect = fov, aspect
             self.current = scene.add_camera_frustum(
-                "/current", float(fov[0]), aspect, scale=self.frustum_size, color=CURRENT_COLOR,
+                "/current", float(fov[0]), aspect, scale=frustum_scale(self.frustum_size, fov[0], aspect),
+                color=CURRENT_COLOR,
                 image=self.clouds.images[0], thickness=2.0, thickness_units="screen")
         else:
             self.current = None
@@ -123,7 +125,8 @@ class Viewer:
             for t in range(self.T):
                 wxyz, pos = _pose(p.c2w[t])
                 self.trajectory.append(scene.add_camera_frustum(
-                    f"/cameras/{t:05d}", float(self._fov[t]), self._aspect, scale=self.frustum_size * 0.6,
+                    f"/cameras/{t:05d}", float(self._fov[t]), self._aspect,
+                    scale=frustum_scale(0.6 * self.frustum_size, self._fov[t], self._aspect),
                     color=TRAJECTORY_COLOR, thickness=1.0, thickness_units="screen", wxyz=wxyz, position=pos))
         t0 = self.clouds.reference_frame
         ok = self.clouds.valid(t0)
@@ -163,6 +166,7 @@ class Viewer:
             if self.current is not None:
                 self.current.image = self.clouds.images[t]
                 self.current.fov = float(self._fov[t])
+                self.current.scale = frustum_scale(self.frustum_size, self._fov[t], self._aspect)
                 self.current.wxyz, self.current.position = wxyz, pos
 
     def play(self, stop: threading.Event) -> None:

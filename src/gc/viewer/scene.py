@@ -28,6 +28,7 @@ __all__ = [
     "depth_colors",
     "even_subset",
     "frame_points",
+    "frustum_scale",
     "grid_stride",
     "relative_jump",
     "thumbnail",
@@ -212,6 +213,13 @@ def default_point_size(clouds: FrameClouds, K: np.ndarray | None = None) -> floa
         u = pts[..., 0][ok] / pts[..., 2][ok]
         pitch = float(np.percentile(u, 95) - np.percentile(u, 5)) / (0.9 * clouds.full_size[1])
     return max(clouds.stride * pitch * z, 1e-6)
+
+
+def frustum_scale(depth: float, fov: float, aspect: float) -> float:
+    """viser's ``add_camera_frustum(scale=...)`` that draws a frustum ``depth`` deep (scene units) for a vertical
+    ``fov`` (radians) and ``aspect`` (W / H): viser sizes a frustum to a fixed volume, its depth being
+    ``scale / cbrt(tan(fov / 2)^2 * aspect / 3)``, so frusta of one depth match the GLB export's."""
+    return float(depth) * float(np.cbrt(np.tan(float(fov) / 2.0) ** 2 * float(aspect) / 3.0))
 
 
 def viewer_frustum_size(clouds: FrameClouds, c2w: np.ndarray | None = None) -> float:
