@@ -216,24 +216,13 @@ def decode_meta(data: bytes, where: str = "meta.json") -> dict:
 
 
 def intrinsics_ok(K) -> bool:
-    """True when ``K = (fx, fy, cx, cy)`` (pixels) is four finite numbers with ``fx, fy > 0``."""
+    """True when ``K`` (``(fx, fy, cx, cy)`` in pixels, ``[4]`` or one row per frame ``[T, 4]``) is finite with
+    ``fx, fy > 0`` in every row."""
     try:
-        fx, fy, cx, cy = (float(v) for v in K)
+        a = np.asarray(K, dtype=np.float64).reshape(-1, 4)  # [T, 4]
     except (TypeError, ValueError):
         return False
-    return fx > 0 and fy > 0 and fx < math.inf and fy < math.inf and math.isfinite(cx) and math.isfinite(cy)
-
-
-def _all_intrinsics_ok(Ks) -> bool:
-    """:func:`intrinsics_ok` for every row of ``Ks [T, 4]``: in Python for a few rows, else in one numpy test
-    (a 150-frame clip in tens of microseconds)."""
-    if len(Ks) <= 8:
-        return all(intrinsics_ok(k) for k in Ks)
-    try:
-        a = np.asarray(Ks, dtype=np.float64)  # [T, 4]
-    except (TypeError, ValueError):
-        return False
-    return a.ndim == 2 and a.shape[1] == 4 and bool(np.isfinite(a).all() and (a[:, :2] > 0).all())
+    return bool(np.isfinite(a).all() and (a[:, :2] > 0).all())
 
 
 def validate_meta(meta: dict) -> None:
@@ -250,7 +239,7 @@ def validate_meta(meta: dict) -> None:
         raise ValueError(f"meta 'frame_ids' must list 1-1000 frames, got {n}")
     if len(meta["K"]) != n or any(len(k) != 4 for k in meta["K"]):
         raise ValueError(f"meta 'K' must hold one [fx, fy, cx, cy] per frame ({n}), got {len(meta['K'])}")
-    if not _all_intrinsics_ok(meta["K"]):
+    if not intrinsics_ok(meta["K"]):
         t = next(t for t, k in enumerate(meta["K"]) if not intrinsics_ok(k))
         raise ValueError(f"meta 'K' of frame {t} must be finite with fx, fy > 0 (pixels), got {meta['K'][t]}")
     dr = meta["depth_range"]
