@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 
 from data_prep.inspection import command_dataset_dirs
-from data_prep.shards.manifest import read_manifest, sha256_file
+from data_prep.shards.manifest import read_manifest, record_mismatch
 from gcrafter.data.tario import index_path, write_index
 
 
@@ -40,16 +40,6 @@ def _records(folder: Path) -> dict[str, dict]:
     return {r["name"]: r for r in manifest.get("shards", []) if isinstance(r, dict) and "name" in r}
 
 
-def _mismatch(tar: Path, record: dict | None) -> str | None:
-    """Why ``tar`` is not the file its manifest record describes (size, SHA-256), or None."""
-    if not record or "sha256" not in record:
-        return None
-    size = tar.stat().st_size
-    if size != record.get("bytes"):
-        return f"{size} bytes, its manifest.json record {record.get('bytes')}"
-    return None if sha256_file(tar) == record["sha256"] else "its SHA-256 differs from its manifest.json record"
-
-
 def run(args: argparse.Namespace) -> int:
     folders = command_dataset_dirs(args.path)
     if folders is None:
@@ -61,9 +51,9 @@ def run(args: argparse.Namespace) -> int:
             if _current(tar):
                 kept += 1
                 continue
-            why = _mismatch(tar, records.get(tar.name))
+            why = record_mismatch(tar, records[tar.name]) if tar.name in records else None
             if why is not None:  # a copy cut short reads as a valid, shorter tar: indexing it would hide the loss
-                print(f"error: {tar}: not indexed: {why} (damaged or changed since it was built); rebuild it with "
+                print(f"error: {tar}: not indexed: {why}; rebuild it with "
                       "the same `python -m data_prep build` command (complete shards are kept)", file=sys.stderr)
                 failed += 1
                 continue

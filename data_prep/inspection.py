@@ -17,7 +17,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from data_prep.shards.manifest import read_manifest, sha256_file
+from data_prep.shards.manifest import read_manifest, record_mismatch
 from gcrafter.data.codec import decode_depth_png, decode_rgb_jpeg, member
 from gcrafter.data.decode import decode_window, sample_meta
 from gcrafter.data.tario import member_bytes, tar_samples
@@ -139,19 +139,10 @@ def unreadable_members(sample: dict, positions) -> list[str]:
 
 
 def manifest_mismatches(folder: Path, manifest: dict | None, verify: bool = False) -> list[str]:
-    """``"<shard>: reason"`` for each shard the manifest lists that is missing or has another size (a copy cut
-    short at a sample boundary reads as a valid, shorter tar); ``verify`` also compares SHA-256."""
-    out = []
-    for rec in (manifest or {}).get("shards", []):
-        path = folder / str(rec.get("name"))
-        if not path.is_file():
-            out.append(f"{path}: listed in manifest.json but missing")
-        elif path.stat().st_size != rec.get("bytes"):
-            out.append(f"{path}: {path.stat().st_size} bytes, its manifest.json record {rec.get('bytes')} (cut short "
-                       "or changed since it was built)")
-        elif verify and rec.get("sha256") and sha256_file(path) != rec["sha256"]:
-            out.append(f"{path}: its SHA-256 differs from its manifest.json record (changed since it was built)")
-    return out
+    """:func:`record_mismatch` of each shard the manifest lists (the SHA-256 only with ``verify``)."""
+    paths = [(folder / str(rec.get("name")), rec) for rec in (manifest or {}).get("shards", [])]
+    found = ((path, record_mismatch(path, rec, verify)) for path, rec in paths)
+    return [f"{path}: {why}" for path, why in found if why is not None]
 
 
 def inspect_dataset(folder: str | Path, keep_samples: int = 4, verify: bool = False) -> tuple[DatasetStats, list[dict]]:

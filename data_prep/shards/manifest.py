@@ -20,7 +20,8 @@ from pathlib import Path
 
 from .codec import SCHEMA_VERSION
 
-__all__ = ["MANIFEST", "read_manifest", "sha256_file", "shard_record", "totals", "write_json_atomic", "write_manifest"]
+__all__ = ["MANIFEST", "read_manifest", "record_mismatch", "sha256_file", "shard_record", "totals", "write_json_atomic",
+           "write_manifest"]
 
 MANIFEST = "manifest.json"
 
@@ -39,6 +40,21 @@ def shard_record(path: str | Path, samples: int, frames: int) -> dict:
     path = Path(path)
     return {"name": path.name, "samples": int(samples), "frames": int(frames),
             "bytes": path.stat().st_size, "sha256": sha256_file(path)}
+
+
+def record_mismatch(path: str | Path, record: dict, check_sha: bool = True) -> str | None:
+    """Why the shard file ``path`` is not the one its manifest ``record`` describes (missing, another size, with
+    ``check_sha`` another SHA-256; the path is not in the text), or None. A copy cut short at a sample boundary reads as a valid, shorter tar,
+    so only the record tells."""
+    path = Path(path)
+    if not path.is_file():
+        return f"listed in {MANIFEST} but missing"
+    size = path.stat().st_size
+    if "bytes" in record and size != record["bytes"]:
+        return f"{size} bytes, its {MANIFEST} record {record['bytes']} (cut short or changed since it was built)"
+    if check_sha and record.get("sha256") and sha256_file(path) != record["sha256"]:
+        return f"its SHA-256 differs from its {MANIFEST} record (changed since it was built)"
+    return None
 
 
 def totals(shards: list[dict]) -> dict:
