@@ -35,9 +35,9 @@ from data_prep.readers.base import CorruptFrame, RawFrame, Reader, SequenceRef, 
 from data_prep.shards.codec import JPEG_QUALITY, PNG_COMPRESSION, SCHEMA_VERSION
 from data_prep.shards.manifest import read_manifest, sha256_file, write_json_atomic, write_manifest
 from data_prep.shards.writer import AtomicShardWriter, ClipRecord, encode_clip, json_frame_id
-from gcrafter.data.codec import intrinsics_ok
 from gcrafter.data.resample import crop_intrinsics_np, resample_depth, resample_rgb, zoom_crop
 from gcrafter.data.tario import index_path, write_index
+from gcrafter.geometry.cameras import intrinsics_ok
 
 __all__ = ["BuildOptions", "BuildResult", "PlannedClip", "WorkerDied", "build", "cover_resize_frame", "plan_clips",
            "plan_shards"]
@@ -189,7 +189,7 @@ def cover_resize_frame(frame: RawFrame, height: int, width: int) -> RawFrame:
     :func:`gcrafter.data.resample.resample_depth` (bilinear on smooth surfaces, never across a depth edge or
     with an invalid pixel; the mask is the nearest sample's), exact K. :class:`CorruptFrame` for intrinsics
     that are not finite with positive focal lengths (a reader's bad camera file: skipped and counted)."""
-    if not intrinsics_ok(np.asarray(frame.K, dtype=np.float64).reshape(-1)):
+    if not intrinsics_ok(frame.K):
         raise CorruptFrame(f"frame {frame.frame_id}: intrinsics {np.asarray(frame.K).tolist()} must be "
                            "(fx, fy, cx, cy) in pixels, finite, with fx, fy > 0")
     h, w = frame.depth.shape

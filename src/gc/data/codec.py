@@ -16,6 +16,7 @@ import re
 import cv2
 import numpy as np
 
+from gcrafter.geometry.cameras import intrinsics_ok
 from gcrafter.media.integrity import check_image_bytes
 
 __all__ = [
@@ -38,7 +39,6 @@ __all__ = [
     "encode_meta",
     "encode_rgb_jpeg",
     "factor_lut",
-    "intrinsics_ok",
     "member",
     "validate_meta",
 ]
@@ -213,16 +213,6 @@ def decode_meta(data: bytes, where: str = "meta.json") -> dict:
     except ValueError as exc:
         raise CorruptMember(f"{where}: {exc}") from exc
     return meta
-
-
-def intrinsics_ok(K) -> bool:
-    """True when ``K`` (``(fx, fy, cx, cy)`` in pixels, ``[4]`` or one row per frame ``[T, 4]``) is finite with
-    ``fx, fy > 0`` in every row."""
-    try:
-        a = np.asarray(K, dtype=np.float64).reshape(-1, 4)  # [T, 4]
-    except (TypeError, ValueError):
-        return False
-    return bool(np.isfinite(a).all() and (a[:, :2] > 0).all())
 
 
 def validate_meta(meta: dict) -> None:

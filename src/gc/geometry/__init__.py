@@ -8,6 +8,7 @@ from .cameras import (
     focal_to_fov,
     fov_to_focal,
     intrinsics_from_fov,
+    intrinsics_ok,
     intrinsics_to_matrix,
     matrix_to_intrinsics,
     resize_intrinsics,

@@ -18,6 +18,7 @@ __all__ = [
     "focal_to_fov",
     "fov_to_focal",
     "intrinsics_from_fov",
+    "intrinsics_ok",
     "intrinsics_to_matrix",
     "matrix_to_intrinsics",
     "resize_intrinsics",
@@ -40,6 +41,16 @@ def intrinsics_from_fov(fov_x: float, width: int, height: int) -> torch.Tensor:
     """``K [4]`` for square pixels, horizontal FoV ``fov_x`` (radians) and a centred principal point."""
     f = (width / 2.0) / math.tan(fov_x / 2.0)
     return torch.tensor([f, f, (width - 1) / 2.0, (height - 1) / 2.0], dtype=torch.float64)
+
+
+def intrinsics_ok(K) -> bool:
+    """True when ``K`` (``(fx, fy, cx, cy)`` in pixels: ``[4]`` or ``[..., 4]``, a tensor, array or nested list)
+    is finite with ``fx, fy > 0`` in every row; False also for what is not numbers in rows of 4."""
+    try:
+        k = torch.as_tensor(K, dtype=torch.float64).reshape(-1, 4)  # [N, 4]
+    except (TypeError, ValueError, RuntimeError):
+        return False
+    return bool(torch.isfinite(k).all() and (k[:, :2] > 0).all())
 
 
 def intrinsics_to_matrix(K: torch.Tensor) -> torch.Tensor:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import torch
 
 from ..geometry import pixel_grid
+from ..geometry.cameras import intrinsics_ok
 
 __all__ = ["estimate_intrinsics", "focal_scale_intrinsics"]
 
@@ -77,7 +78,7 @@ def estimate_intrinsics(
         fx, cx = _fit_axis(a_x, ub, w, dims)
         fy, cy = _fit_axis(a_y, vb, w, dims)
         K = torch.stack([fx, fy, cx, cy], -1)
-    if not torch.isfinite(K).all() or (K[..., :2] <= 0).any():
+    if not intrinsics_ok(K):
         raise ValueError("estimate_intrinsics: degenerate point map (no spread of x/z or y/z, or non-positive focal)")
     return K.expand(T, 4).clone() if shared else K  # [T, 4]
 

@@ -13,6 +13,7 @@ import cv2
 import numpy as np
 import torch
 
+from ..geometry.cameras import intrinsics_ok
 from .fusion import depth_edges
 from .intrinsics import estimate_intrinsics
 from .observations import build_observations
@@ -58,7 +59,7 @@ def resolve_intrinsics(point_map: np.ndarray, mask: np.ndarray, K: np.ndarray | 
         raise ValueError(f"--intrinsics must be auto, given, shared or per-frame, got {mode!r}")
     if K is not None:
         K = np.broadcast_to(np.asarray(K, np.float64).reshape(-1, 4), (T, 4)).copy()
-        bad = not np.isfinite(K).all() or (K[:, :2] <= 0).any()
+        bad = not intrinsics_ok(K)
         if bad and mode == "given":
             raise ValueError(f"--intrinsics given: the intrinsics are not usable (need finite, positive fx, fy; frame 0: {K[0].tolist()})")
         if bad:

@@ -24,6 +24,7 @@ from ..export.ply import read_ply, read_ply_header
 from ..export.points import colors_to_uint8
 from ..export.prediction import PredictionError, frame_selection, frame_selection_text
 from ..export.prediction import _intrinsics as npz_intrinsics
+from ..geometry.cameras import intrinsics_ok
 from ..media.frames import FrameSource, open_source
 from .scene import FrameClouds, PoseScene, depth_colors, even_subset, relative_jump, thumbnail, thumbnail_size
 
@@ -85,7 +86,7 @@ def _result_intrinsics(path: Path, T: int, H: int, W: int) -> np.ndarray | None:
         except (OSError, ValueError, zipfile.BadZipFile, zlib.error, EOFError) as e:
             log.warning("%s: key %r is unreadable (%s); the camera view draws no frustum", path, key, e)
             return None
-    if not (np.isfinite(K).all() and (K[:, :2] > 0).all()):
+    if not intrinsics_ok(K):
         log.warning("%s: key %r holds no usable intrinsics (need finite, positive fx, fy; frame 0: %s); the camera "
                     "view draws no frustum", path, key, K[0].tolist())
         return None
